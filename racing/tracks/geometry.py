@@ -1,0 +1,310 @@
+"""From track data to track geometry: smoothing, resampling, edges, curvature and checks.
+
+A :class:`TrackSpec` is what a track file holds: a closed centre line and its widths.
+:func:`build_track` smooths it with a periodic cubic spline, resamples it at an even arc-length
+spacing and derives everything the simulator needs (a :class:`Track`). It rejects, with a
+:class:`TrackError` naming the source, every input that would make a broken world: too few
+points, NaN or inf, non-positive widths, a loop that does not close, edges that fold over in a
+turn too tight for its width, a centre line that crosses itself, or sections that overlap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import splev, splprep
+from scipy.spatial import cKDTree
+
+from racing.tracks.errors import TrackError
+
+SPLITS = ("train", "dev", "test")
+MIN_POINTS = 4
+RESOLUTION_M = 2.0
+"""Arc-length spacing of the resampled centre line, in metres."""
+MAX_CLOSING_GAP_RATIO = 3.0
+"""A loop closes when its last point is at most this many median spacings from the first."""
+
+
+@dataclass(frozen=True, eq=False)
+class TrackSpec:
+    """A track as stored: a closed centre line (metres) with widths to each side (metres)."""
+
+    name: str
+    split: str
+    provenance: str
+    centerline_m: np.ndarray  # (N, 2) x, y; the loop closes from the last point to the first
+    width_left_m: np.ndarray  # (N,) from the centre line to the left road edge
+    width_right_m: np.ndarray  # (N,) from the centre line to the right road edge
+    smoothing_m: float = 0.0  # RMS distance the spline may pass from the points; 0 interpolates
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """A track resampled every :data:`RESOLUTION_M` metres along its smoothed centre line.
+
+    Index 0 is the start line; points run in the driving direction. ``normal`` points left.
+    ``curvature`` is signed, positive in a left turn (1/m).
+    """
+
+    name: str
+    split: str
+    provenance: str
+    source: str
+    s_m: np.ndarray  # (n,) arc length of each point from the start line
+    xy_m: np.ndarray  # (n, 2)
+    tangent: np.ndarray  # (n, 2) unit
+    normal: np.ndarray  # (n, 2) unit, pointing left
+    curvature: np.ndarray  # (n,) 1/m
+    width_left_m: np.ndarray  # (n,)
+    width_right_m: np.ndarray  # (n,)
+    length_m: float
+    spec: TrackSpec = field(repr=False)
+    u: np.ndarray = field(repr=False)  # (n,) spline parameter of each point
+
+    @property
+    def n_points(self) -> int:
+        return len(self.s_m)
+
+    @property
+    def direction(self) -> str:
+        """``anticlockwise`` or ``clockwise``, seen from above."""
+        x, y = self.xy_m[:, 0], self.xy_m[:, 1]
+        area2 = float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+        return "anticlockwise" if area2 > 0 else "clockwise"
+
+    def edges(self, extra_left_m: float | np.ndarray = 0.0, extra_right_m: float | np.ndarray = 0.0):
+        """Left and right edge polylines, each (n, 2), optionally widened by extra metres."""
+        left = self.xy_m + self.normal * (self.width_left_m + extra_left_m)[:, None]
+        right = self.xy_m - self.normal * (self.width_right_m + extra_right_m)[:, None]
+        return left, right
+
+
+def build_track(spec: TrackSpec, source: str | Path) -> Track:
+    """Validate a :class:`TrackSpec` and derive its geometry; raises :class:`TrackError`."""
+    track, _ = _derive(spec, source)
+    _check_centre_line_simple(track, source)
+    _check_edges_do_not_fold(track, source)
+    _check_sections_do_not_overlap(track, source)
+    return track
+
+
+def fit_widths_to_turns(spec: TrackSpec, source: str | Path, margin: float = 0.85) -> tuple[TrackSpec, int]:
+    """Narrow the inner width wherever a turn is tighter than it, to ``margin`` times the radius.
+
+    Real circuits have hairpins whose centre-line radius is smaller than the road's width
+    there (the inside is a point). Imports use this; a hand-written track file that folds is an
+    error. Returns the new spec and how many points were narrowed.
+    """
+    track, u_points = _derive(spec, source)
+    u = track.u
+    n_in = len(u_points)
+    with np.errstate(divide="ignore"):
+        limit = margin / np.abs(track.curvature)
+    limit_left = np.where(track.curvature > 0, limit, np.inf)
+    limit_right = np.where(track.curvature < 0, limit, np.inf)
+    bounds = np.concatenate([[u_points[-1] - 1.0], u_points, [u_points[0] + 1.0]])
+    wl = np.broadcast_to(np.asarray(spec.width_left_m, dtype=float), (n_in,)).copy()
+    wr = np.broadcast_to(np.asarray(spec.width_right_m, dtype=float), (n_in,)).copy()
+    narrowed = 0
+    for k in range(n_in):
+        lo, hi = bounds[k], bounds[k + 2]
+        window = ((u >= lo) & (u <= hi)) | ((u - 1.0 >= lo) & (u - 1.0 <= hi)) | ((u + 1.0 >= lo) & (u + 1.0 <= hi))
+        if not window.any():
+            continue
+        new_l = min(wl[k], float(limit_left[window].min()))
+        new_r = min(wr[k], float(limit_right[window].min()))
+        if new_l < wl[k] or new_r < wr[k]:
+            narrowed += 1
+        wl[k], wr[k] = new_l, new_r
+    return replace(spec, width_left_m=wl, width_right_m=wr), narrowed
+
+
+def _derive(spec: TrackSpec, source) -> tuple[Track, np.ndarray]:
+    xy, wl, wr = _validated_points(spec, source)
+    tck, u_points = _fit_spline(xy, spec.smoothing_m, source)
+    length = _spline_length(tck)
+    n = max(int(round(length / RESOLUTION_M)), 8)
+    u = _u_at_even_arc_length(tck, n)
+    x, y = splev(u, tck)
+    dx, dy = splev(u, tck, der=1)
+    ddx, ddy = splev(u, tck, der=2)
+    speed = np.hypot(dx, dy)
+    if not np.all(speed > 1e-9):
+        raise TrackError(source, "the smoothed centre line has a cusp (points double back on themselves)")
+    tangent = np.stack([dx, dy], axis=1) / speed[:, None]
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    curvature = (dx * ddy - dy * ddx) / speed**3
+    xy_n = np.stack([x, y], axis=1)
+    seg = np.linalg.norm(np.roll(xy_n, -1, axis=0) - xy_n, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg[:-1])])
+    width_left = _periodic_interp(u, u_points, wl)
+    width_right = _periodic_interp(u, u_points, wr)
+    track = Track(
+        name=spec.name,
+        split=spec.split,
+        provenance=spec.provenance,
+        source=str(source),
+        s_m=s,
+        xy_m=xy_n,
+        tangent=tangent,
+        normal=normal,
+        curvature=curvature,
+        width_left_m=width_left,
+        width_right_m=width_right,
+        length_m=float(seg.sum()),
+        spec=spec,
+        u=u,
+    )
+    return track, u_points
+
+
+def _validated_points(spec: TrackSpec, source) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if spec.split not in SPLITS:
+        raise TrackError(source, f"split must be one of {', '.join(SPLITS)}, not {spec.split!r}")
+    if not spec.name:
+        raise TrackError(source, "the track has no name")
+    xy = np.asarray(spec.centerline_m, dtype=float)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise TrackError(source, f"the centre line must be a list of [x, y] points, got shape {xy.shape}")
+    n = len(xy)
+    wl = np.broadcast_to(np.asarray(spec.width_left_m, dtype=float), (n,)).copy()
+    wr = np.broadcast_to(np.asarray(spec.width_right_m, dtype=float), (n,)).copy()
+    for label, values in (("centre line", xy), ("left width", wl), ("right width", wr)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = int(np.argwhere(bad)[0][0])
+            raise TrackError(source, f"the {label} has a NaN or infinite value at point {row}")
+    for label, values in (("left width", wl), ("right width", wr)):
+        if (values <= 0).any():
+            row = int(np.argmax(values <= 0))
+            raise TrackError(source, f"the {label} must be positive, but is {values[row]:g} m at point {row}")
+    if not (np.isfinite(spec.smoothing_m) and spec.smoothing_m >= 0):
+        raise TrackError(source, f"smoothing_m must be a finite number >= 0, not {spec.smoothing_m!r}")
+    step = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    keep = np.concatenate([[True], step > 1e-6])
+    xy, wl, wr = xy[keep], wl[keep], wr[keep]
+    if len(xy) > 1 and np.linalg.norm(xy[-1] - xy[0]) <= 1e-6:
+        xy, wl, wr = xy[:-1], wl[:-1], wr[:-1]
+    if len(xy) < MIN_POINTS:
+        raise TrackError(source, f"a track needs at least {MIN_POINTS} distinct points, this one has {len(xy)}")
+    spacing = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    gap = float(np.linalg.norm(xy[-1] - xy[0]))
+    median = float(np.median(spacing))
+    if gap > MAX_CLOSING_GAP_RATIO * median:
+        raise TrackError(
+            source,
+            f"the loop does not close: its last point is {gap:.1f} m from its first, "
+            f"while points are {median:.1f} m apart (median)",
+        )
+    return xy, wl, wr
+
+
+def _fit_spline(xy: np.ndarray, smoothing_m: float, source):
+    closed = np.vstack([xy, xy[:1]])
+    s = len(xy) * smoothing_m**2
+    try:
+        tck, u = splprep([closed[:, 0], closed[:, 1]], s=s, per=1, k=3, quiet=1)
+    except (ValueError, TypeError) as err:
+        raise TrackError(source, f"the centre line cannot be smoothed into a closed curve ({err})") from None
+    return tck, u[:-1]
+
+
+def _spline_length(tck) -> float:
+    u = np.linspace(0.0, 1.0, 20001)
+    x, y = splev(u, tck)
+    return float(np.hypot(np.diff(x), np.diff(y)).sum())
+
+
+def _u_at_even_arc_length(tck, n: int) -> np.ndarray:
+    u_fine = np.linspace(0.0, 1.0, max(20 * n, 20001))
+    x, y = splev(u_fine, tck)
+    s_fine = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    targets = np.arange(n) * (s_fine[-1] / n)
+    return np.interp(targets, s_fine, u_fine)
+
+
+def _periodic_interp(u: np.ndarray, u_points: np.ndarray, values: np.ndarray) -> np.ndarray:
+    return np.interp(u, u_points, values, period=1.0)
+
+
+def _segment_crossings(starts: np.ndarray, ends: np.ndarray, skip_pair) -> list[tuple[int, int, np.ndarray]]:
+    """Pairs of segments that properly cross, found through a k-d tree of segment midpoints."""
+    mid = 0.5 * (starts + ends)
+    half = 0.5 * np.linalg.norm(ends - starts, axis=1)
+    tree = cKDTree(mid)
+    pairs = np.array(sorted(tree.query_pairs(r=2.0 * float(half.max()) + 1e-9)), dtype=int).reshape(-1, 2)
+    if len(pairs) == 0:
+        return []
+    i, j = pairs[:, 0], pairs[:, 1]
+    p, r = starts[i], ends[i] - starts[i]
+    q, t = starts[j], ends[j] - starts[j]
+    denom = r[:, 0] * t[:, 1] - r[:, 1] * t[:, 0]
+    qp = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (qp[:, 0] * t[:, 1] - qp[:, 1] * t[:, 0]) / denom
+        b = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / denom
+    hit = (np.abs(denom) > 1e-12) & (a > 0) & (a < 1) & (b > 0) & (b < 1)
+    found = []
+    for k in np.flatnonzero(hit):
+        if not skip_pair(int(i[k]), int(j[k])):
+            found.append((int(i[k]), int(j[k]), p[k] + a[k] * r[k]))
+    return found
+
+
+def _closed_segments(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return points, np.roll(points, -1, axis=0)
+
+
+def _check_centre_line_simple(track: Track, source) -> None:
+    n = track.n_points
+    starts, ends = _closed_segments(track.xy_m)
+
+    def adjacent(i: int, j: int) -> bool:
+        return min((i - j) % n, (j - i) % n) <= 1
+
+    crossings = _segment_crossings(starts, ends, adjacent)
+    if crossings:
+        i, j, point = crossings[0]
+        raise TrackError(
+            source,
+            f"the centre line crosses itself at ({point[0]:.0f}, {point[1]:.0f}) m, "
+            f"{track.s_m[i]:.0f} m and {track.s_m[j]:.0f} m from the start; "
+            "a flat world cannot hold a figure-eight",
+        )
+
+
+def _check_edges_do_not_fold(track: Track, source) -> None:
+    inner_width = np.where(track.curvature > 0, track.width_left_m, track.width_right_m)
+    fold = np.abs(track.curvature) * inner_width >= 1.0
+    if fold.any():
+        k = int(np.argmax(np.abs(track.curvature) * inner_width))
+        radius = 1.0 / abs(track.curvature[k])
+        raise TrackError(
+            source,
+            f"the edges fold over themselves {track.s_m[k]:.0f} m from the start: the turn's radius "
+            f"({radius:.1f} m) is tighter than the track's width on its inner side ({inner_width[k]:.1f} m)",
+        )
+
+
+def _check_sections_do_not_overlap(track: Track, source) -> None:
+    n = track.n_points
+    left, right = track.edges()
+    starts = np.vstack([left, right])
+    ends = np.vstack([np.roll(left, -1, axis=0), np.roll(right, -1, axis=0)])
+
+    def adjacent(i: int, j: int) -> bool:
+        if (i < n) != (j < n):
+            return False
+        i, j = i % n, j % n
+        return min((i - j) % n, (j - i) % n) <= 1
+
+    crossings = _segment_crossings(starts, ends, adjacent)
+    if crossings:
+        i, _, point = crossings[0]
+        raise TrackError(
+            source,
+            f"the track's edges cross at ({point[0]:.0f}, {point[1]:.0f}) m, "
+            f"{track.s_m[i % n]:.0f} m from the start: two sections overlap or a turn is too tight for its width",
+        )
