@@ -1,0 +1,217 @@
+"""Sensors after TORCS's SCR model: sonar rays, track position and a front camera. One job each."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pybullet
+
+from racing.sim.world import COLOURS, EDGE_GROUP, Surface, TrackWorld
+from racing.tracks.geometry import Track
+
+UNIFORM_RAY_ANGLES_DEG = tuple(float(a) for a in np.linspace(-90.0, 90.0, 19))
+TORCS_RAY_ANGLES_DEG = (-45.0, -19.0, -12.0, -7.0, -4.0, -2.5, -1.7, -1.0, -0.5, 0.0,
+                        0.5, 1.0, 1.7, 2.5, 4.0, 7.0, 12.0, 19.0, 45.0)
+RAY_PRESETS = {"uniform": UNIFORM_RAY_ANGLES_DEG, "torcs": TORCS_RAY_ANGLES_DEG}
+
+
+def ray_angles(preset_or_angles: str | tuple[float, ...]) -> tuple[float, ...]:
+    """Resolve ``"uniform"``, ``"torcs"`` or an explicit tuple of angles (degrees, left positive)."""
+    if isinstance(preset_or_angles, str):
+        if preset_or_angles not in RAY_PRESETS:
+            raise ValueError(f"ray_angles: unknown preset {preset_or_angles!r}; choose one of {sorted(RAY_PRESETS)}")
+        return RAY_PRESETS[preset_or_angles]
+    angles = tuple(float(a) for a in preset_or_angles)
+    if not angles or any(not -180.0 <= a <= 180.0 for a in angles):
+        raise ValueError("ray_angles: give at least one angle, each within [-180, 180] degrees")
+    return angles
+
+
+class Sonar:
+    """Range to the edge of the drivable surface along each ray, in one ``rayTestBatch`` call.
+
+    Angles are relative to the car's heading, negative to the right, as TORCS's track sensors
+    (which list them right to left). Readings are normalised by ``max_range_m`` to [0, 1]; a
+    ray that hits nothing within range reads 1.
+    """
+
+    def __init__(self, world: TrackWorld, angles_deg: tuple[float, ...], max_range_m: float = 200.0,
+                 height_m: float = 0.5) -> None:
+        self.world = world
+        self.angles_deg = angles_deg
+        self.max_range_m = max_range_m
+        self.height_m = height_m
+        rad = [math.radians(a) for a in angles_deg]
+        self._cos = [math.cos(a) for a in rad]
+        self._sin = [math.sin(a) for a in rad]
+
+    def read(self, x: float, y: float, yaw: float) -> list[float]:
+        c, s = math.cos(yaw), math.sin(yaw)
+        z = self.height_m
+        reach = self.max_range_m
+        origin = (x, y, z)
+        starts = [origin] * len(self._cos)
+        ends = [(x + reach * (c * ca - s * sa), y + reach * (s * ca + c * sa), z)
+                for ca, sa in zip(self._cos, self._sin)]
+        hits = self.world.client.rayTestBatch(starts, ends, numThreads=1, collisionFilterMask=EDGE_GROUP)
+        return [hit[2] for hit in hits]
+
+
+@dataclass(frozen=True)
+class TrackPose:
+    """Where the car is relative to the track at one instant."""
+
+    progress_m: float  # change in arc position since the previous update, wrapped to the shorter way
+    lateral_m: float  # offset from the centre line, left positive
+    track_pos: float  # lateral offset normalised to [-1, 1] between the drivable edges (TORCS trackPos)
+    angle_rad: float  # car heading minus track heading, in (-pi, pi]
+    index: int  # nearest track point
+    left_edge_m: float  # drivable half-width to the left here
+    right_edge_m: float
+
+
+MAX_WALK_SEGMENTS = 64
+
+
+class TrackLocator:
+    """Projects the car onto the centre line, walking from the last match so it stays local.
+
+    Walking one segment at a time means the match cannot jump to a nearby section of the track
+    (a hairpin's other leg): progress follows the road, not the straight line the car takes.
+    """
+
+    def __init__(self, track: Track, drivable_left_m: np.ndarray, drivable_right_m: np.ndarray) -> None:
+        self.n = track.n_points
+        self.length_m = track.length_m
+        self._x = track.xy_m[:, 0].tolist()
+        self._y = track.xy_m[:, 1].tolist()
+        nxt = np.roll(track.xy_m, -1, axis=0) - track.xy_m
+        self._seg_len = np.linalg.norm(nxt, axis=1).tolist()
+        self._dx = (nxt[:, 0] / np.linalg.norm(nxt, axis=1)).tolist()
+        self._dy = (nxt[:, 1] / np.linalg.norm(nxt, axis=1)).tolist()
+        self._s = track.s_m.tolist()
+        self._left = drivable_left_m.tolist()
+        self._right = drivable_right_m.tolist()
+        self._heading = np.arctan2(nxt[:, 1], nxt[:, 0]).tolist()
+        self.index = 0
+        self.arc_m = 0.0
+
+    def _along(self, i: int, x: float, y: float) -> float:
+        return (x - self._x[i]) * self._dx[i] + (y - self._y[i]) * self._dy[i]
+
+    def reset(self, index: int, x: float, y: float) -> TrackPose:
+        self.index = index % self.n
+        self.arc_m = self._s[self.index]
+        return self.locate(x, y, 0.0)
+
+    def locate(self, x: float, y: float, yaw: float) -> TrackPose:
+        i = self.index
+        n = self.n
+        t = self._along(i, x, y)
+        for _ in range(MAX_WALK_SEGMENTS):
+            if t > self._seg_len[i]:
+                j = (i + 1) % n
+                tj = self._along(j, x, y)
+                if tj < 0.0:
+                    break
+                i, t = j, tj
+            elif t < 0.0:
+                j = (i - 1) % n
+                tj = self._along(j, x, y)
+                if tj > self._seg_len[j]:
+                    break
+                i, t = j, tj
+            else:
+                break
+        t = max(0.0, min(t, self._seg_len[i]))
+        lateral = (y - self._y[i]) * self._dx[i] - (x - self._x[i]) * self._dy[i]
+        arc = self._s[i] + t
+        progress = arc - self.arc_m
+        half = 0.5 * self.length_m
+        if progress > half:
+            progress -= self.length_m
+        elif progress < -half:
+            progress += self.length_m
+        self.arc_m = arc
+        self.index = i
+        frac = t / self._seg_len[i]
+        k = (i + 1) % n
+        left = self._left[i] + frac * (self._left[k] - self._left[i])
+        right = self._right[i] + frac * (self._right[k] - self._right[i])
+        track_pos = lateral / left if lateral >= 0.0 else lateral / right
+        angle = yaw - self._heading[i]
+        angle = (angle + math.pi) % (2.0 * math.pi) - math.pi
+        return TrackPose(progress, lateral, track_pos, angle, i, left, right)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width_px: int = 64
+    height_px: int = 64
+    fov_deg: float = 80.0  # vertical and horizontal (square image)
+    height_m: float = 3.0  # eye height above the road: a roof mount above the driver
+    forward_m: float = -0.3  # eye position ahead of the centre of mass (driver sits behind it)
+    pitch_deg: float = -15.0  # negative looks down
+    near_m: float = 0.2
+    far_m: float = 250.0
+    view_distance_m: float = 160.0  # chunks further than this are hidden before rendering
+
+
+GRASS_RGB = tuple(int(round(255 * v)) for v in COLOURS["grass"][:3])
+
+
+def ground_rows(height_px: int, fov_deg: float, pitch_deg: float) -> np.ndarray:
+    """(H, 1) bool: image rows whose view rays point below the horizon (flat world, no roll).
+
+    A pixel's ray has height component ``sin(pitch) + v * cos(pitch)`` for its normalised image
+    row coordinate ``v`` (up positive), the same for every column.
+    """
+    rows = np.arange(height_px)
+    v = (1.0 - 2.0 * (rows + 0.5) / height_px) * math.tan(math.radians(fov_deg) / 2.0)
+    pitch = math.radians(pitch_deg)
+    return (math.sin(pitch) + v * math.cos(pitch) < 0.0)[:, None]
+
+
+class Camera:
+    """A 64×64 grayscale front camera from the driver's position, and its segmentation mask.
+
+    Rendered with pybullet's TinyRenderer from explicit view and projection matrices. The ego car
+    has no visual shape, so it never appears in its own camera.
+    """
+
+    def __init__(self, world: TrackWorld, config: CameraConfig = CameraConfig()) -> None:
+        self.world = world
+        self.config = config
+        c = config
+        self.projection = world.client.computeProjectionMatrixFOV(c.fov_deg, c.width_px / c.height_px,
+                                                                  c.near_m, c.far_m)
+        self._tilt_c = math.cos(math.radians(c.pitch_deg))
+        self._tilt_s = math.sin(math.radians(c.pitch_deg))
+        self.ground_rows = ground_rows(c.height_px, c.fov_deg, c.pitch_deg)
+        self.grass_gray = int(cv2.cvtColor(np.array([[GRASS_RGB]], dtype=np.uint8), cv2.COLOR_RGB2GRAY)[0, 0])
+
+    def view_matrix(self, x: float, y: float, yaw: float):
+        c = self.config
+        fx, fy = math.cos(yaw), math.sin(yaw)
+        eye = (x + c.forward_m * fx, y + c.forward_m * fy, c.height_m)
+        target = (eye[0] + fx * self._tilt_c, eye[1] + fy * self._tilt_c, eye[2] + self._tilt_s)
+        return self.world.client.computeViewMatrix(eye, target, (0.0, 0.0, 1.0))
+
+    def capture(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        """Grayscale frame (H, W) uint8 and surface mask (H, W) uint8 (:class:`~racing.sim.world.Surface`)."""
+        c = self.config
+        self.world.show_chunks_near(x, y, math.cos(yaw), math.sin(yaw), c.view_distance_m)
+        _, _, rgba, _, seg = self.world.client.getCameraImage(
+            c.width_px, c.height_px, self.view_matrix(x, y, yaw), self.projection,
+            renderer=pybullet.ER_TINY_RENDERER, shadow=0,
+        )
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(c.height_px, c.width_px, 4)
+        gray = cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY)
+        mask = self.world.surfaces(np.asarray(seg).reshape(c.height_px, c.width_px))
+        ground = self.ground_rows & (mask == Surface.SKY)
+        gray[ground] = self.grass_gray
+        mask[ground] = Surface.GRASS
+        return gray, mask

@@ -1,0 +1,300 @@
+"""A headless pybullet world built from a :class:`~racing.tracks.geometry.Track`.
+
+Each track is built once into static triangle meshes. Visual surfaces (road, markings, kerbs,
+barriers) are cut into chunks along the track, one visual-only body per surface kind and chunk,
+so the camera can hide the chunks it cannot see (TinyRenderer's cost grows with the triangles it
+is given, not with what is on screen). The grass is not a mesh: the world is flat, so every
+camera pixel below the horizon that no surface covers is grass, and the camera fills it in
+(drawing a ground plane under the road would double TinyRenderer's per-pixel cost). One
+collision-only body holds the invisible walls at the edges of the drivable surface, which the
+sonar rays hit; barrier contact is a geometric test against the barrier offsets.
+
+The drivable surface is the road plus its kerbs. Lateral offsets are measured from the centre
+line, positive to the left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+from scipy.spatial import cKDTree
+
+from racing.tracks.geometry import Track
+
+
+class Surface(IntEnum):
+    """Segmentation classes of the camera's mask."""
+
+    SKY = 0
+    ROAD = 1
+    MARKING = 2
+    KERB = 3
+    GRASS = 4
+    BARRIER = 5
+
+
+EDGE_GROUP = 1  # collision group of the drivable-edge walls (what the sonar sees)
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    kerb_width_m: float = 1.0
+    runoff_m: float = 8.0  # grass between the kerb and the barrier, where there is room
+    barrier_height_m: float = 1.0
+    line_width_m: float = 0.4  # edge lines
+    dash_length_m: float = 4.0
+    dash_period_m: float = 12.0
+    dash_width_m: float = 0.3
+    kerb_block_m: float = 4.0  # length of each red or white kerb block
+    chunk_length_m: float = 60.0
+    mesh_max_segment_m: float = 10.0
+    mesh_max_turn_rad: float = 0.08
+
+
+COLOURS = {
+    "road": (0.22, 0.22, 0.24, 1.0),
+    "marking": (0.97, 0.97, 0.97, 1.0),
+    "kerb_red": (0.85, 0.1, 0.1, 1.0),
+    "kerb_white": (0.97, 0.97, 0.97, 1.0),
+    "grass": (0.32, 0.62, 0.25, 1.0),
+    "barrier": (0.55, 0.6, 0.75, 1.0),
+}
+SURFACE_OF = {
+    "road": Surface.ROAD,
+    "marking": Surface.MARKING,
+    "kerb_red": Surface.KERB,
+    "kerb_white": Surface.KERB,
+    "grass": Surface.GRASS,
+    "barrier": Surface.BARRIER,
+}
+Z = {"grass": 0.0, "road": 0.02, "kerb_red": 0.025, "kerb_white": 0.025, "marking": 0.035}
+
+
+class TrackWorld:
+    """The pybullet client and every body of one track."""
+
+    def __init__(self, track: Track, config: WorldConfig = WorldConfig()) -> None:
+        self.track = track
+        self.config = config
+        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        c = config
+        self.kerb_left_m, self.kerb_right_m = self._kerb_widths()
+        self.drivable_left_m = track.width_left_m + self.kerb_left_m
+        self.drivable_right_m = track.width_right_m + self.kerb_right_m
+        self.barrier_left_m, self.barrier_right_m = self._barrier_offsets()
+        self._mesh_index = self._mesh_points()
+        self._surface_lut = np.full(1, Surface.SKY, dtype=np.uint8)
+        self._chunk_bodies: list[list[int]] = []
+        self._chunk_colours: list[list[tuple]] = []
+        centres, radii = [], []
+        for lo, hi in self._chunks():
+            bodies, colours = self._build_chunk(lo, hi)
+            self._chunk_bodies.append(bodies)
+            self._chunk_colours.append(colours)
+            pts = track.xy_m[lo:hi + 1] if hi < track.n_points else np.vstack([track.xy_m[lo:], track.xy_m[:1]])
+            centre = pts.mean(axis=0)
+            centres.append(centre)
+            radii.append(float(np.linalg.norm(pts - centre, axis=1).max()) + c.runoff_m + 10.0)
+        self.chunk_centres = np.array(centres)
+        self.chunk_radii = np.array(radii)
+        self._visible = np.ones(len(centres), dtype=bool)
+        self.edge_body = self._build_edge_walls()
+        for bodies in self._chunk_bodies:
+            for body in bodies:  # set after all bodies exist: rays then skip the visual bodies
+                self.client.setCollisionFilterGroupMask(body, -1, 0, 0)
+
+    # --- construction -------------------------------------------------------------------
+    def _kerb_widths(self) -> tuple[np.ndarray, np.ndarray]:
+        t = self.track
+        k = self.config.kerb_width_m
+        with np.errstate(divide="ignore"):
+            room = 0.9 / np.abs(t.curvature)
+        left = np.where(t.curvature > 0, np.clip(room - t.width_left_m, 0.0, k), k)
+        right = np.where(t.curvature < 0, np.clip(room - t.width_right_m, 0.0, k), k)
+        return left, right
+
+    def _barrier_offsets(self) -> tuple[np.ndarray, np.ndarray]:
+        """Barriers sit ``runoff_m`` beyond the kerbs, closer where another section is near."""
+        t = self.track
+        nominal_left = self.drivable_left_m + self.config.runoff_m
+        nominal_right = self.drivable_right_m + self.config.runoff_m
+        tree = cKDTree(t.xy_m)
+        k = min(64, t.n_points)
+        dist, idx = tree.query(t.xy_m, k=k)
+        arc = np.abs(t.s_m[idx] - t.s_m[:, None])
+        arc = np.minimum(arc, t.length_m - arc)
+        other = arc > 2.0 * dist + 10.0
+        clearance = np.where(other, dist, np.inf).min(axis=1)
+        with np.errstate(divide="ignore"):
+            room = 0.9 / np.abs(t.curvature)
+        left = np.minimum(nominal_left, 0.5 * clearance)
+        right = np.minimum(nominal_right, 0.5 * clearance)
+        left = np.where(t.curvature > 0, np.minimum(left, room), left)
+        right = np.where(t.curvature < 0, np.minimum(right, room), right)
+        left = np.maximum(left, self.drivable_left_m + 0.3)
+        right = np.maximum(right, self.drivable_right_m + 0.3)
+        return left, right
+
+    def _mesh_points(self) -> np.ndarray:
+        """Indices of the track points the meshes use: denser in turns, sparser on straights."""
+        t = self.track
+        c = self.config
+        keep = [0]
+        turn = 0.0
+        run = 0.0
+        step = t.length_m / t.n_points
+        for i in range(1, t.n_points):
+            turn += abs(t.curvature[i]) * step
+            run += step
+            if turn >= c.mesh_max_turn_rad or run >= c.mesh_max_segment_m:
+                keep.append(i)
+                turn = 0.0
+                run = 0.0
+        return np.array(keep)
+
+    def _chunks(self) -> list[tuple[int, int]]:
+        """Ranges of track indices [lo, hi] (hi may equal n_points: the start again)."""
+        t = self.track
+        n_chunks = max(1, int(round(t.length_m / self.config.chunk_length_m)))
+        bounds = np.linspace(0, t.n_points, n_chunks + 1).round().astype(int)
+        return [(int(bounds[k]), int(bounds[k + 1])) for k in range(n_chunks)]
+
+    def _points(self, idx: np.ndarray, offset: np.ndarray, z: float) -> np.ndarray:
+        t = self.track
+        wrapped = idx % t.n_points
+        xy = t.xy_m[wrapped] + t.normal[wrapped] * offset[wrapped][:, None]
+        return np.column_stack([xy, np.full(len(idx), z)])
+
+    def _ribbon(self, idx: np.ndarray, right: np.ndarray, left: np.ndarray, z: float):
+        """Vertices and upward-facing triangles between two lateral offsets along ``idx``."""
+        a = self._points(idx, right, z)
+        b = self._points(idx, left, z)
+        m = len(idx)
+        verts = np.vstack([a, b])
+        i = np.arange(m - 1)
+        tris = np.stack([i, i + 1, m + i + 1, i, m + i + 1, m + i], axis=1)
+        return verts, tris
+
+    def _wall(self, idx: np.ndarray, offset: np.ndarray, z0: float, z1: float, facing_left: bool):
+        a = self._points(idx, offset, z0)
+        b = self._points(idx, offset, z1)
+        m = len(idx)
+        verts = np.vstack([a, b])
+        i = np.arange(m - 1)
+        if facing_left:
+            tris = np.stack([i, m + i + 1, i + 1, i, m + i, m + i + 1], axis=1)
+        else:
+            tris = np.stack([i, i + 1, m + i + 1, i, m + i + 1, m + i], axis=1)
+        return verts, tris
+
+    def _visual_body(self, parts: list[tuple[np.ndarray, np.ndarray]], kind: str) -> int | None:
+        parts = [p for p in parts if len(p[1])]
+        if not parts:
+            return None
+        verts, tris, base = [], [], 0
+        for v, t in parts:
+            verts.append(v)
+            tris.append(t + base)
+            base += len(v)
+        verts = np.vstack(verts)
+        tris = np.vstack(tris)
+        shape = self.client.createVisualShape(
+            pybullet.GEOM_MESH, vertices=verts.tolist(), indices=tris.ravel().tolist(), rgbaColor=COLOURS[kind]
+        )
+        body = self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=shape)
+        self._register(body, SURFACE_OF[kind])
+        return body
+
+    def _register(self, body: int, surface: Surface) -> None:
+        if body + 2 > len(self._surface_lut):
+            grown = np.full(body + 2, Surface.SKY, dtype=np.uint8)
+            grown[: len(self._surface_lut)] = self._surface_lut
+            self._surface_lut = grown
+        self._surface_lut[body + 1] = surface
+
+    def _build_chunk(self, lo: int, hi: int) -> tuple[list[int], list[tuple]]:
+        t = self.track
+        c = self.config
+        mesh = self._mesh_index
+        idx = mesh[(mesh >= lo) & (mesh < hi)]
+        idx = np.concatenate([[lo], idx[idx > lo], [hi]])
+        wl, wr = t.width_left_m, t.width_right_m
+        lw = c.line_width_m
+        parts: dict[str, list] = {k: [] for k in ("road", "marking", "kerb_red", "kerb_white", "barrier")}
+        parts["road"].append(self._ribbon(idx, -wr, wl, Z["road"]))
+        parts["marking"].append(self._ribbon(idx, wl - 0.25 - lw, wl - 0.25, Z["marking"]))
+        parts["marking"].append(self._ribbon(idx, -wr + 0.25, -wr + 0.25 + lw, Z["marking"]))
+        half_dash = np.full(t.n_points, 0.5 * c.dash_width_m)
+        fine = np.arange(lo, hi + 1)
+        s = t.s_m[fine % t.n_points]
+        for k in range(len(fine) - 1):
+            if s[k] % c.dash_period_m < c.dash_length_m:
+                parts["marking"].append(self._ribbon(fine[k:k + 2], -half_dash, half_dash, Z["marking"]))
+        block = max(1, int(round(c.kerb_block_m / (t.length_m / t.n_points))))
+        for k in range(lo, hi, block):
+            seg = np.array([k, min(k + block, hi)])
+            kind = "kerb_red" if (k // block) % 2 == 0 else "kerb_white"
+            parts[kind].append(self._ribbon(seg, wl, wl + self.kerb_left_m, Z[kind]))
+            parts[kind].append(self._ribbon(seg, -wr - self.kerb_right_m, -wr, Z[kind]))
+        h = c.barrier_height_m
+        parts["barrier"].append(self._wall(idx, self.barrier_left_m, 0.0, h, facing_left=False))
+        parts["barrier"].append(self._wall(idx, -self.barrier_right_m, 0.0, h, facing_left=True))
+        bodies, colours = [], []
+        for kind, kind_parts in parts.items():
+            body = self._visual_body(kind_parts, kind)
+            if body is not None:
+                bodies.append(body)
+                colours.append(COLOURS[kind])
+        return bodies, colours
+
+    def _build_edge_walls(self) -> int:
+        n = self.track.n_points
+        idx = np.concatenate([self._mesh_index, [n]])
+        v1, t1 = self._wall(idx, self.drivable_left_m, -1.0, 3.0, facing_left=False)
+        v2, t2 = self._wall(idx, -self.drivable_right_m, -1.0, 3.0, facing_left=True)
+        verts = np.vstack([v1, v2])
+        tris = np.vstack([t1, t2 + len(v1)])
+        shape = self.client.createCollisionShape(
+            pybullet.GEOM_MESH, vertices=verts.tolist(), indices=tris.ravel().tolist(),
+            flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH,
+        )
+        body = self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, baseVisualShapeIndex=-1)
+        self.client.setCollisionFilterGroupMask(body, -1, EDGE_GROUP, -1)
+        return body
+
+    # --- use ------------------------------------------------------------------------------
+    def surfaces(self, segmentation: np.ndarray) -> np.ndarray:
+        """Map pybullet's body-id segmentation mask to :class:`Surface` classes (uint8)."""
+        return self._surface_lut[segmentation + 1]
+
+    def show_chunks_near(self, x: float, y: float, forward_x: float, forward_y: float, view_m: float) -> None:
+        """Show only the chunks within ``view_m`` of (x, y) that are not wholly behind it."""
+        d = self.chunk_centres - (x, y)
+        dist = np.hypot(d[:, 0], d[:, 1])
+        ahead = d[:, 0] * forward_x + d[:, 1] * forward_y
+        visible = (dist - self.chunk_radii < view_m) & (ahead > -self.chunk_radii)
+        self._set_visible(visible)
+
+    def show_all_chunks(self) -> None:
+        self._set_visible(np.ones_like(self._visible))
+
+    def _set_visible(self, visible: np.ndarray) -> None:
+        changed = np.flatnonzero(visible != self._visible)
+        for k in changed:
+            alpha = 1.0 if visible[k] else 0.0
+            for body, colour in zip(self._chunk_bodies[k], self._chunk_colours[k]):
+                self.client.changeVisualShape(body, -1, rgbaColor=(*colour[:3], alpha))
+        self._visible = visible
+
+    @property
+    def n_visual_bodies(self) -> int:
+        return sum(len(b) for b in self._chunk_bodies)
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.disconnect()
+            self.client = None
