@@ -77,10 +77,10 @@ Z = {"grass": 0.0, "road": 0.02, "kerb_red": 0.025, "kerb_white": 0.025, "markin
 class TrackWorld:
     """The pybullet client and every body of one track."""
 
-    def __init__(self, track: Track, config: WorldConfig = WorldConfig()) -> None:
+    def __init__(self, track: Track, client: BulletClient, config: WorldConfig = WorldConfig()) -> None:
         self.track = track
         self.config = config
-        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        self.client = client
         c = config
         self.kerb_left_m, self.kerb_right_m = self._kerb_widths()
         self.drivable_left_m = track.width_left_m + self.kerb_left_m
@@ -293,8 +293,3 @@ class TrackWorld:
     @property
     def n_visual_bodies(self) -> int:
         return sum(len(b) for b in self._chunk_bodies)
-
-    def close(self) -> None:
-        if self.client is not None:
-            self.client.disconnect()
-            self.client = None
