@@ -23,6 +23,8 @@ SPLITS = ("train", "dev", "test")
 MIN_POINTS = 4
 RESOLUTION_M = 2.0
 """Arc-length spacing of the resampled centre line, in metres."""
+MIN_LENGTH_M = 100.0
+MAX_LENGTH_M = 50_000.0
 MAX_CLOSING_GAP_RATIO = 3.0
 """A loop closes when its last point is at most this many median spacings from the first."""
 
@@ -169,6 +171,8 @@ def _validated_points(spec: TrackSpec, source) -> tuple[np.ndarray, np.ndarray, 
     if xy.ndim != 2 or xy.shape[1] != 2:
         raise TrackError(source, f"the centre line must be a list of [x, y] points, got shape {xy.shape}")
     n = len(xy)
+    if n < MIN_POINTS:
+        raise TrackError(source, f"a track needs at least {MIN_POINTS} distinct points, this one has {n}")
     wl = np.broadcast_to(np.asarray(spec.width_left_m, dtype=float), (n,)).copy()
     wr = np.broadcast_to(np.asarray(spec.width_right_m, dtype=float), (n,)).copy()
     for label, values in (("centre line", xy), ("left width", wl), ("right width", wr)):
@@ -191,6 +195,11 @@ def _validated_points(spec: TrackSpec, source) -> tuple[np.ndarray, np.ndarray, 
         raise TrackError(source, f"a track needs at least {MIN_POINTS} distinct points, this one has {len(xy)}")
     spacing = np.linalg.norm(np.diff(xy, axis=0), axis=1)
     gap = float(np.linalg.norm(xy[-1] - xy[0]))
+    loop_m = float(spacing.sum()) + gap
+    if not MIN_LENGTH_M <= loop_m <= MAX_LENGTH_M:
+        raise TrackError(
+            source, f"the loop is {loop_m:.0f} m long; tracks must be {MIN_LENGTH_M:.0f} to {MAX_LENGTH_M:.0f} m"
+        )
     median = float(np.median(spacing))
     if gap > MAX_CLOSING_GAP_RATIO * median:
         raise TrackError(

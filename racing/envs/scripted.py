@@ -1,0 +1,22 @@
+"""A scripted driver that follows the centre line: a baseline and a known quantity for tests."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def centre_line_action(info: dict, target_speed_mps: float = 18.0) -> np.ndarray:
+    """Steer back to the centre line and hold ``target_speed_mps``, from an env's ``info``.
+
+    Works with the default ``steer_accel`` action. Slow enough for every shipped track's turns.
+    """
+    steer = -1.6 * info["angle_rad"] - 0.6 * info["track_pos"]
+    speed_error = target_speed_mps - info["vx_mps"]
+    accel = max(-1.0, min(1.0, 0.3 * speed_error))
+    return np.array([max(-1.0, min(1.0, steer)), accel], dtype=np.float32)
+
+
+def lap_time_estimate_s(length_m: float, target_speed_mps: float) -> float:
+    return length_m / target_speed_mps + math.sqrt(2.0 * target_speed_mps)

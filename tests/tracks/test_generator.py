@@ -1,0 +1,56 @@
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from racing.tracks.errors import TrackError
+from racing.tracks.generator import generate_track_spec
+from racing.tracks.geometry import TrackSpec, build_track
+
+
+def test_same_seed_same_track():
+    a, b = generate_track_spec(7), generate_track_spec(7)
+    assert np.array_equal(a.centerline_m, b.centerline_m)
+    assert not np.array_equal(a.centerline_m, generate_track_spec(8).centerline_m)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000))
+def test_generated_tracks_are_valid(seed):
+    track = build_track(generate_track_spec(seed), "generated")
+    assert 2000 <= track.length_m <= 5000
+    widths = track.width_left_m + track.width_right_m
+    assert 10.0 <= widths.min() <= widths.max() <= 15.0
+
+
+def ellipse(a, b, half_width, angle, dx, dy, n=60):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    pts = np.stack([a * np.cos(t), b * np.sin(t)], axis=1)
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    return TrackSpec("e", "train", "test", pts @ rot.T + (dx, dy), np.array(half_width), np.array(half_width))
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    a=st.floats(150, 600), ratio=st.floats(0.5, 1.0), half_width=st.floats(3, 8),
+    angle=st.floats(0, 2 * np.pi), dx=st.floats(-1e4, 1e4), dy=st.floats(-1e4, 1e4),
+)
+def test_loader_is_invariant_to_rigid_motion(a, ratio, half_width, angle, dx, dy):
+    base = build_track(ellipse(a, a * ratio, half_width, 0.0, 0.0, 0.0), "base")
+    moved = build_track(ellipse(a, a * ratio, half_width, angle, dx, dy), "moved")
+    assert moved.length_m == np.float64(moved.length_m)
+    assert abs(moved.length_m - base.length_m) < 1e-3 * base.length_m
+    assert np.allclose(np.sort(moved.curvature), np.sort(base.curvature), atol=2e-4)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(allow_nan=True, allow_infinity=True, width=32),
+                          st.floats(allow_nan=True, allow_infinity=True, width=32)), min_size=0, max_size=30),
+       st.floats(-5, 20))
+def test_loader_raises_only_track_errors(points, width):
+    spec = TrackSpec("x", "train", "fuzz", np.array(points, dtype=float).reshape(-1, 2), np.array(width), np.array(width))
+    try:
+        track = build_track(spec, "fuzz")
+    except TrackError as err:
+        assert str(err).startswith("fuzz: ")
+    else:
+        assert np.isfinite(track.length_m) and track.length_m > 0
