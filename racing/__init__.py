@@ -12,3 +12,14 @@ register(
     entry_point="racing.envs.track_env:TrackEnv",
     max_episode_steps=MAX_EPISODE_STEPS,
 )
+
+
+def make_env(**kwargs):
+    """``gymnasium.make("racing/Track-v0", **kwargs)``, importable by name.
+
+    Pass ``functools.partial(racing.make_env, track=...)`` to ``SubprocVecEnv`` with the spawn
+    start method: the child process then imports ``racing``, which registers the id.
+    """
+    import gymnasium
+
+    return gymnasium.make("racing/Track-v0", **kwargs)

@@ -186,6 +186,7 @@ class TrackEnv(gym.Env):
         if self._client is None:
             self._client = BulletClient(connection_mode=pybullet.DIRECT)
         else:
+            self._world.remove()
             self._client.resetSimulation()
         self._world = TrackWorld(track, self._client, self.config.world)
         self._world_key = key
@@ -341,6 +342,8 @@ class TrackEnv(gym.Env):
 
     def close(self) -> None:
         if self._client is not None:
+            if self._world is not None:
+                self._world.remove()
             self._client.disconnect()
             self._client = None
             self._world = None

@@ -11,7 +11,8 @@ and yaw rate ``r`` (rad/s, anticlockwise positive).
   resistance ``rolling_coefficient * m * g``.
 - Tyres: each axle's lateral force is ``-D * tanh(C * alpha / D)``, with ``C`` the cornering
   stiffness (N/rad), ``alpha`` the slip angle and ``D`` the grip left after the axle's
-  longitudinal force on the friction circle, ``D = sqrt((mu * Fz)^2 - Fx^2)``. The force
+  longitudinal force on the friction circle, ``D = sqrt((mu * Fz)^2 - Fx^2)``, but never below
+  ``lateral_reserve * mu * Fz`` (as ABS and traction control keep some steering). The force
   saturates at the grip limit, so a corner taken too fast makes the car slide wide.
 - Below ``kinematic_below_mps`` the slip angles are ill-conditioned, so the lateral state blends
   into the kinematic bicycle model (no slip) until ``dynamic_above_mps``.
@@ -37,7 +38,7 @@ class CarParams:
     front_axle_m: float = 1.25  # centre of mass to front axle
     rear_axle_m: float = 1.45  # centre of mass to rear axle
     max_steer_rad: float = 0.35
-    max_drive_force_n: float = 8000.0
+    max_drive_force_n: float = 5500.0
     max_power_w: float = 150_000.0
     max_brake_force_n: float = 16_000.0
     brake_front_share: float = 0.6
@@ -46,6 +47,7 @@ class CarParams:
     rolling_coefficient: float = 0.015
     tyre_grip: float = 1.4  # friction coefficient mu
     cornering_stiffness_npr: float = 80_000.0  # per axle
+    lateral_reserve: float = 0.3  # share of an axle's grip kept for cornering at full drive or brake (ABS-like)
     kinematic_below_mps: float = 3.0
     dynamic_above_mps: float = 6.0
 
@@ -80,6 +82,8 @@ class Car:
         self._fz_rear = p.mass_kg * GRAVITY_MPS2 * p.front_axle_m / wheelbase
         self._grip_front = p.tyre_grip * self._fz_front
         self._grip_rear = p.tyre_grip * self._fz_rear
+        self._reserve_front = (p.lateral_reserve * self._grip_front) ** 2
+        self._reserve_rear = (p.lateral_reserve * self._grip_rear) ** 2
         self._drag = 0.5 * p.air_density_kgpm3 * p.drag_area_m2
         self._rolling = p.rolling_coefficient * p.mass_kg * GRAVITY_MPS2
 
@@ -121,8 +125,8 @@ class Car:
             vx_eff = max(vx, 1.0)
             alpha_front = math.atan2(vy + lf * r, vx_eff) - delta
             alpha_rear = math.atan2(vy - lr * r, vx_eff)
-            grip_front = math.sqrt(max(self._grip_front**2 - fx_front**2, 1.0))
-            grip_rear = math.sqrt(max(self._grip_rear**2 - fx_rear**2, 1.0))
+            grip_front = math.sqrt(max(self._grip_front**2 - fx_front**2, self._reserve_front))
+            grip_rear = math.sqrt(max(self._grip_rear**2 - fx_rear**2, self._reserve_rear))
             fy_front = -grip_front * math.tanh(stiffness * alpha_front / grip_front)
             fy_rear = -grip_rear * math.tanh(stiffness * alpha_rear / grip_rear)
             ax = (fx_rear + fx_front * cos_d - fy_front * sin_d - resist) / m + vy * r

@@ -15,8 +15,12 @@ line, positive to the left.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from dataclasses import dataclass
 from enum import IntEnum
+from pathlib import Path
 
 import numpy as np
 import pybullet
@@ -74,6 +78,35 @@ SURFACE_OF = {
 Z = {"grass": 0.0, "road": 0.02, "kerb_red": 0.025, "kerb_white": 0.025, "marking": 0.035}
 
 
+MESH_FORMAT = 1
+
+
+def mesh_cache_dir(track: Track, config: WorldConfig) -> Path:
+    """Where this track's visual meshes are kept as OBJ files, keyed by geometry and config.
+
+    Shapes are loaded from files because pybullet keeps the data of meshes passed as vertex
+    arrays after a client disconnects (about 2.8 MB per world), while it caches file meshes.
+    """
+    key = hashlib.sha1()
+    for array in (track.xy_m, track.normal, track.width_left_m, track.width_right_m, track.curvature):
+        key.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    key.update(repr((config, MESH_FORMAT)).encode())
+    root = Path(os.environ.get("RACING_CACHE_DIR", Path.home() / ".cache" / "racing"))
+    path = root / "meshes" / key.hexdigest()[:16]
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def write_obj(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> None:
+    """Write a Wavefront OBJ atomically (temp file, then rename), so readers never see half a mesh."""
+    lines = [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(triangles).reshape(-1, 3)]
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as handle:
+        handle.write("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+
+
 class TrackWorld:
     """The pybullet client and every body of one track."""
 
@@ -87,6 +120,8 @@ class TrackWorld:
         self.drivable_right_m = track.width_right_m + self.kerb_right_m
         self.barrier_left_m, self.barrier_right_m = self._barrier_offsets()
         self._mesh_index = self._mesh_points()
+        self._mesh_dir = mesh_cache_dir(track, config)
+        self._mesh_count = 0
         self._surface_lut = np.full(1, Surface.SKY, dtype=np.uint8)
         self._chunk_bodies: list[list[int]] = []
         self._chunk_colours: list[list[tuple]] = []
@@ -202,9 +237,11 @@ class TrackWorld:
             base += len(v)
         verts = np.vstack(verts)
         tris = np.vstack(tris)
-        shape = self.client.createVisualShape(
-            pybullet.GEOM_MESH, vertices=verts.tolist(), indices=tris.ravel().tolist(), rgbaColor=COLOURS[kind]
-        )
+        self._mesh_count += 1
+        path = self._mesh_dir / f"{self._mesh_count:04d}_{kind}.obj"
+        if not path.exists():
+            write_obj(path, verts, tris)
+        shape = self.client.createVisualShape(pybullet.GEOM_MESH, fileName=str(path), rgbaColor=COLOURS[kind])
         body = self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=shape)
         self._register(body, SURFACE_OF[kind])
         return body
@@ -258,12 +295,16 @@ class TrackWorld:
         v2, t2 = self._wall(idx, -self.drivable_right_m, -1.0, 3.0, facing_left=True)
         verts = np.vstack([v1, v2])
         tris = np.vstack([t1, t2 + len(v1)])
-        shape = self.client.createCollisionShape(
-            pybullet.GEOM_MESH, vertices=verts.tolist(), indices=tris.ravel().tolist(),
-            flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH,
-        )
+        path = self._mesh_dir / "edge_walls.obj"
+        if not path.exists():
+            write_obj(path, verts, tris)
+        shape = self.client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path),
+                                                 flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH)
         body = self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, baseVisualShapeIndex=-1)
         self.client.setCollisionFilterGroupMask(body, -1, EDGE_GROUP, -1)
+        # TinyRenderer draws a file-loaded collision mesh when a body has no visual; hide it
+        self.client.changeVisualShape(body, -1, rgbaColor=(1.0, 1.0, 1.0, 0.0))
+        self._register(body, Surface.SKY)
         return body
 
     # --- use ------------------------------------------------------------------------------
@@ -289,6 +330,18 @@ class TrackWorld:
             for body, colour in zip(self._chunk_bodies[k], self._chunk_colours[k]):
                 self.client.changeVisualShape(body, -1, rgbaColor=(*colour[:3], alpha))
         self._visible = visible
+
+    def remove(self) -> None:
+        """Remove every body this world made.
+
+        Call before disconnecting or resetting the client, so pybullet frees what it holds.
+        """
+        for bodies in self._chunk_bodies:
+            for body in bodies:
+                self.client.removeBody(body)
+        self.client.removeBody(self.edge_body)
+        self._chunk_bodies = []
+        self._chunk_colours = []
 
     @property
     def n_visual_bodies(self) -> int:

@@ -1,0 +1,193 @@
+import pickle
+from functools import partial
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import racing
+from racing.envs.scripted import centre_line_action
+from racing.envs.track_env import TrackEnv
+from racing.envs.wrappers import FrameStack
+from racing.tracks.errors import TrackError
+
+
+@pytest.mark.parametrize("observation", ["sonar", "camera", "both"])
+def test_env_checkers_pass_without_warnings(observation):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make("racing/Track-v0", track="meadow", observation=observation, render_mode="rgb_array")
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env.unwrapped, warn=True)
+        env.close()
+
+
+def rollout(env, seed, steps=200):
+    obs, info = env.reset(seed=seed)
+    trace = [np.asarray(obs, dtype=np.float64).copy()]
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        action = centre_line_action(info) + rng.normal(0, 0.2, 2).astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(np.clip(action, -1, 1))
+        trace.append(np.concatenate([np.asarray(obs, dtype=np.float64), [reward, info["distance_m"]]]))
+        if terminated or truncated:
+            obs, info = env.reset()
+    return trace
+
+
+def test_same_seed_same_trajectory_and_different_seeds_diverge():
+    config = dict(track="harbour", sensor_noise_std=0.01)
+    a = rollout(gym.make("racing/Track-v0", **config), seed=3)
+    b = rollout(gym.make("racing/Track-v0", **config), seed=3)
+    c = rollout(gym.make("racing/Track-v0", **config), seed=4)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_scripted_driver_completes_a_lap_and_distance_is_centre_line_progress():
+    env = gym.make("racing/Track-v0", track="switchback", max_laps=1)
+    obs, info = env.reset(seed=0, options={"start_s_m": 0.0, "start_lateral_m": 0.0, "start_yaw_offset_rad": 0.0})
+    total_reward = 0.0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(centre_line_action(info, 14.0))
+        total_reward += reward
+        if terminated or truncated:
+            break
+    track_length = env.unwrapped.track.length_m
+    assert info["truncation"] == "lap_limit" and info["laps"] == 1
+    assert info["distance_m"] == pytest.approx(track_length, abs=5.0)
+    assert total_reward == pytest.approx(info["distance_m"], abs=1e-6)
+    assert obs.shape == (21,)
+
+
+def test_reversing_over_the_start_line_counts_nothing():
+    env = TrackEnv(track="meadow", config=None)
+    env.reset(seed=0, options={"start_s_m": 5.0, "start_lateral_m": 0.0, "start_yaw_offset_rad": np.pi})
+    info = {}
+    for _ in range(200):
+        _, reward, terminated, _, info = env.step(np.array([0.0, 0.6], dtype=np.float32))
+        if terminated:
+            break
+    assert info["termination"] == "backwards"
+    assert info["laps"] == 0 and info["distance_m"] < 0
+    assert info["reward_penalty"] == -env.config.termination_penalty
+
+
+def test_off_track_and_stuck_are_detected():
+    env = TrackEnv(track="meadow")
+    env.reset(seed=0)
+    info = {}
+    for _ in range(400):
+        _, _, terminated, _, info = env.step(np.array([1.0, 1.0], dtype=np.float32))
+        if terminated:
+            break
+    assert info["termination"] == "off_track"
+    env.reset(seed=0)
+    for _ in range(400):
+        _, _, terminated, _, info = env.step(np.array([0.0, -1.0], dtype=np.float32))
+        if terminated:
+            break
+    assert info["termination"] == "stuck" and info["sim_time_s"] == pytest.approx(5.05, abs=0.06)
+
+
+def test_barrier_contact_when_off_track_does_not_terminate():
+    from dataclasses import replace
+
+    from racing.envs.track_env import TrackEnvConfig
+
+    env = TrackEnv(track="meadow", config=replace(TrackEnvConfig(), off_track_terminates=False))
+    env.reset(seed=0)
+    info = {}
+    for _ in range(400):
+        _, _, terminated, _, info = env.step(np.array([0.15, 1.0], dtype=np.float32))
+        if terminated:
+            break
+    assert info["termination"] == "crashed"
+
+
+def test_frame_stack_and_segmentation():
+    env = FrameStack(gym.make("racing/Track-v0", track="sweepfield", observation="camera"), n_frames=3)
+    obs, info = env.reset(seed=1)
+    assert obs.shape == (3, 64, 64) and obs.dtype == np.uint8
+    assert np.array_equal(obs[0], obs[2])
+    for _ in range(10):
+        obs, _, _, _, info = env.step(np.array([0.0, 1.0], dtype=np.float32))
+    assert not np.array_equal(obs[0], obs[2])  # the car moved between the oldest and newest frame
+    assert info["segmentation"].shape == (64, 64)
+    assert obs[-1].std() > 10
+    both = FrameStack(gym.make("racing/Track-v0", track="sweepfield", observation="both"))
+    obs, _ = both.reset(seed=1)
+    assert obs["camera"].shape == (3, 64, 64) and obs["sonar"].shape == (21,)
+
+
+def test_render_shows_a_picture():
+    env = gym.make("racing/Track-v0", track="harbour", observation="both", render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.array([0.0, 1.0], dtype=np.float32))
+    image = env.render()
+    assert image.shape == (320, 480, 3) and image.dtype == np.uint8
+    assert image.reshape(-1, 3).std(axis=0).min() > 20
+
+
+def test_pickles_and_runs_under_subprocess_vec_env():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    env = TrackEnv(track="meadow", sensor_noise_std=0.02)
+    clone = pickle.loads(pickle.dumps(env))
+    assert clone.config == env.config
+    vec = SubprocVecEnv([partial(racing.make_env, track="meadow") for _ in range(2)], start_method="spawn")
+    vec.seed(0)
+    obs = vec.reset()
+    obs, rewards, dones, infos = vec.step(np.zeros((2, 2), dtype=np.float32))
+    assert obs.shape == (2, 21) and "distance_m" in infos[0]
+    vec.close()
+
+
+def test_track_lists_and_procedural_tracks():
+    env = TrackEnv(track=["meadow", "harbour", "procedural"])
+    names = set()
+    for seed in range(6):
+        _, info = env.reset(seed=seed)
+        names.add(info["track"])
+    assert len(names) >= 2
+    fixed = TrackEnv(track="procedural:5")
+    _, info = fixed.reset(seed=0)
+    assert info["track"] == "procedural-5"
+
+
+def test_bad_arguments_fail_clearly():
+    with pytest.raises(TrackError, match="no such track"):
+        TrackEnv(track="atlantis")
+    with pytest.raises(ValueError, match="observation must be one of"):
+        TrackEnv(observation="lidar")
+    env = TrackEnv(track="meadow")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+
+
+def rss_mb():
+    with open("/proc/self/statm") as handle:
+        return int(handle.read().split()[1]) * 4096 / 2**20
+
+
+def test_create_step_close_cycles_do_not_leak():
+    def cycle():
+        env = gym.make("racing/Track-v0", track="switchback", observation="both")
+        env.reset(seed=0)
+        for _ in range(10):
+            env.step(np.array([0.0, 1.0], dtype=np.float32))
+        env.close()
+
+    for _ in range(10):
+        cycle()
+    before = rss_mb()
+    for _ in range(100):
+        cycle()
+    growth = (rss_mb() - before) / 100
+    assert growth < 0.4, f"{growth:.3f} MB per cycle"
