@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 import statistics
 import time
 from dataclasses import dataclass
@@ -76,9 +77,16 @@ def bench_mode(mode: str, track: str, steps: int, seed: int, repeats: int) -> Be
     return BenchResult(mode, steps, resets, steps / rate, rate, rate / base.config.control_hz, breakdown)
 
 
-def pin_to_one_core() -> int | None:
-    if hasattr(os, "sched_setaffinity"):
-        core = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {core})
-        return core
-    return None
+@contextmanager
+def pinned_to_one_core():
+    """Run the block on one core (where the OS allows), then restore the affinity; yields the core."""
+    if not hasattr(os, "sched_setaffinity"):
+        yield None
+        return
+    before = os.sched_getaffinity(0)
+    core = min(before)
+    os.sched_setaffinity(0, {core})
+    try:
+        yield core
+    finally:
+        os.sched_setaffinity(0, before)

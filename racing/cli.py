@@ -100,18 +100,21 @@ def bench(
     import datetime
     import platform
 
-    from racing.bench import bench_mode, pin_to_one_core
+    from racing.bench import bench_mode, pinned_to_one_core
 
-    core = pin_to_one_core()
-    typer.echo(f"racing bench, {datetime.date.today()}, {platform.processor() or platform.machine()}, "
-               f"python {platform.python_version()}, pinned to core {core}")
-    typer.echo(f"track {track}, {steps} steps x {repeats} runs per mode, centre-line driver, 600-step episodes")
-    typer.echo(f"{'mode':<8} {'steps/s':>9} {'real-time':>10} {'resets':>7} | per step, us: "
-               f"{'physics':>8} {'rays':>7} {'camera':>7} {'rest':>7}")
-    for mode in [m.strip() for m in modes.split(",") if m.strip()]:
+    mode_list = [m.strip() for m in modes.split(",") if m.strip()]
+    for mode in mode_list:
         if mode not in ("sonar", "camera", "both"):
             _fail(f"--modes: unknown mode {mode!r}; use sonar, camera or both")
-        r = bench_mode(mode, track, steps, seed, repeats)
-        b = {k: v * 1e6 for k, v in r.breakdown_s.items()}
-        typer.echo(f"{r.mode:<8} {r.steps_per_s:>9.0f} {r.real_time_factor:>9.0f}x {r.resets:>7} |               "
-                   f"{b['physics']:>8.1f} {b['rays']:>7.1f} {b['camera']:>7.1f} {b['rest']:>7.1f}")
+    with pinned_to_one_core() as core:
+        typer.echo(f"racing bench, {datetime.date.today()}, {platform.machine()}, "
+                   f"python {platform.python_version()}, pinned to core {core}")
+        typer.echo(f"track {track}, {steps} steps x {repeats} runs per mode (median), centre-line driver, "
+                   "600-step episodes")
+        typer.echo(f"{'mode':<8} {'steps/s':>9} {'real-time':>10} {'resets':>7} | per step, us: "
+                   f"{'physics':>8} {'rays':>7} {'camera':>7} {'rest':>7}")
+        for mode in mode_list:
+            r = bench_mode(mode, track, steps, seed, repeats)
+            b = {k: v * 1e6 for k, v in r.breakdown_s.items()}
+            typer.echo(f"{r.mode:<8} {r.steps_per_s:>9.0f} {r.real_time_factor:>9.0f}x {r.resets:>7} |"
+                       f"               {b['physics']:>8.1f} {b['rays']:>7.1f} {b['camera']:>7.1f} {b['rest']:>7.1f}")
