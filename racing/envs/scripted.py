@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 
@@ -17,6 +15,3 @@ def centre_line_action(info: dict, target_speed_mps: float = 18.0) -> np.ndarray
     accel = max(-1.0, min(1.0, 0.3 * speed_error))
     return np.array([max(-1.0, min(1.0, steer)), accel], dtype=np.float32)
 
-
-def lap_time_estimate_s(length_m: float, target_speed_mps: float) -> float:
-    return length_m / target_speed_mps + math.sqrt(2.0 * target_speed_mps)

@@ -215,8 +215,7 @@ class TrackEnv(gym.Env):
         x, y = track.xy_m[index] + track.normal[index] * lateral
         tx, ty = track.tangent[index]
         self.car.reset(float(x), float(y), math.atan2(ty, tx) + yaw_offset, c.start_speed_mps)
-        self._pose = self._locator.reset(index, float(x), float(y))
-        self._pose = self._locator.locate(float(x), float(y), self.car.state.yaw)
+        self._pose = self._locator.reset(index, float(x), float(y), self.car.state.yaw)
         self._distance_m = 0.0
         self._best_m = 0.0
         self._laps = 0

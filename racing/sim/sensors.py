@@ -102,10 +102,11 @@ class TrackLocator:
     def _along(self, i: int, x: float, y: float) -> float:
         return (x - self._x[i]) * self._dx[i] + (y - self._y[i]) * self._dy[i]
 
-    def reset(self, index: int, x: float, y: float) -> TrackPose:
+    def reset(self, index: int, x: float, y: float, yaw: float) -> TrackPose:
+        """Start matching at track point ``index``; the pose's progress is from that point."""
         self.index = index % self.n
         self.arc_m = self._s[self.index]
-        return self.locate(x, y, 0.0)
+        return self.locate(x, y, yaw)
 
     def locate(self, x: float, y: float, yaw: float) -> TrackPose:
         i = self.index

@@ -57,7 +57,7 @@ def test_ray_presets():
 def test_locator_counts_arc_length(circle_world):
     track = circle_world.track
     locator = TrackLocator(track, circle_world.drivable_left_m, circle_world.drivable_right_m)
-    locator.reset(0, *track.xy_m[0])
+    locator.reset(0, *track.xy_m[0], math.pi / 2)
     total = 0.0
     for k in range(1, 2 * track.n_points + 1):
         i = k % track.n_points
