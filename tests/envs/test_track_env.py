@@ -63,14 +63,20 @@ def test_scripted_driver_completes_a_lap_and_distance_is_centre_line_progress():
     assert obs.shape == (21,)
 
 
+def hold_until_terminated(env, action, steps=400) -> dict:
+    """Hold one action until the episode terminates (or ``steps`` run out); the last info."""
+    info = {}
+    for _ in range(steps):
+        _, _, terminated, _, info = env.step(np.array(action, dtype=np.float32))
+        if terminated:
+            break
+    return info
+
+
 def test_reversing_over_the_start_line_counts_nothing():
     env = TrackEnv(track="meadow", config=None)
     env.reset(seed=0, options={"start_s_m": 5.0, "start_lateral_m": 0.0, "start_yaw_offset_rad": np.pi})
-    info = {}
-    for _ in range(200):
-        _, reward, terminated, _, info = env.step(np.array([0.0, 0.6], dtype=np.float32))
-        if terminated:
-            break
+    info = hold_until_terminated(env, [0.0, 0.6], steps=200)
     assert info["termination"] == "backwards"
     assert info["laps"] == 0 and info["distance_m"] < 0
     assert info["reward_penalty"] == -env.config.termination_penalty
@@ -79,17 +85,9 @@ def test_reversing_over_the_start_line_counts_nothing():
 def test_off_track_and_stuck_are_detected():
     env = TrackEnv(track="meadow")
     env.reset(seed=0)
-    info = {}
-    for _ in range(400):
-        _, _, terminated, _, info = env.step(np.array([1.0, 1.0], dtype=np.float32))
-        if terminated:
-            break
-    assert info["termination"] == "off_track"
+    assert hold_until_terminated(env, [1.0, 1.0])["termination"] == "off_track"
     env.reset(seed=0)
-    for _ in range(400):
-        _, _, terminated, _, info = env.step(np.array([0.0, -1.0], dtype=np.float32))
-        if terminated:
-            break
+    info = hold_until_terminated(env, [0.0, -1.0])
     assert info["termination"] == "stuck" and info["sim_time_s"] == pytest.approx(5.05, abs=0.06)
 
 
@@ -100,12 +98,7 @@ def test_barrier_contact_when_off_track_does_not_terminate():
 
     env = TrackEnv(track="meadow", config=replace(TrackEnvConfig(), off_track_terminates=False))
     env.reset(seed=0)
-    info = {}
-    for _ in range(400):
-        _, _, terminated, _, info = env.step(np.array([0.15, 1.0], dtype=np.float32))
-        if terminated:
-            break
-    assert info["termination"] == "crashed"
+    assert hold_until_terminated(env, [0.15, 1.0])["termination"] == "crashed"
 
 
 def test_frame_stack_and_segmentation():
