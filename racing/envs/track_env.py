@@ -193,7 +193,7 @@ class TrackEnv(gym.Env):
         self.track = track
         self._sonar = Sonar(self._world, self.ray_angles_deg, self.config.max_range_m)
         self._locator = TrackLocator(track, self._world.drivable_left_m, self._world.drivable_right_m)
-        self._camera = Camera(self._world, self.config.camera) if self._uses_camera or self.render_mode else None
+        self._camera = Camera(self._world, self.config.camera) if self._uses_camera else None
         self._renderer = None
 
     # --- gymnasium API --------------------------------------------------------------------
@@ -313,7 +313,7 @@ class TrackEnv(gym.Env):
             "distance_m": self._distance_m,
             "laps": self._laps,
             "sim_time_s": self._time_s,
-            "speed_mps": math.hypot(s.vx, s.vy),
+            "speed_mps": self.car.speed,
             "vx_mps": s.vx,
             "vy_mps": s.vy,
             "angle_rad": pose.angle_rad,

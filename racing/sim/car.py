@@ -65,9 +65,6 @@ class CarState:
     vy: float = 0.0
     r: float = 0.0
 
-    def as_tuple(self) -> tuple[float, float, float, float, float, float]:
-        return (self.x, self.y, self.yaw, self.vx, self.vy, self.r)
-
 
 class Car:
     """Integrates :class:`CarParams` dynamics; holds the :class:`CarState`."""

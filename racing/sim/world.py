@@ -343,6 +343,3 @@ class TrackWorld:
         self._chunk_bodies = []
         self._chunk_colours = []
 
-    @property
-    def n_visual_bodies(self) -> int:
-        return sum(len(b) for b in self._chunk_bodies)

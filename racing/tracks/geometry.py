@@ -262,13 +262,9 @@ def _segment_crossings(starts: np.ndarray, ends: np.ndarray, skip_pair) -> list[
     return found
 
 
-def _closed_segments(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return points, np.roll(points, -1, axis=0)
-
-
 def _check_centre_line_simple(track: Track, source) -> None:
     n = track.n_points
-    starts, ends = _closed_segments(track.xy_m)
+    starts, ends = track.xy_m, np.roll(track.xy_m, -1, axis=0)
 
     def adjacent(i: int, j: int) -> bool:
         return min((i - j) % n, (j - i) % n) <= 1
