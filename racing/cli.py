@@ -118,3 +118,112 @@ def bench(
             b = {k: v * 1e6 for k, v in r.breakdown_s.items()}
             typer.echo(f"{r.mode:<8} {r.steps_per_s:>9.0f} {r.real_time_factor:>9.0f}x {r.resets:>7} |"
                        f"               {b['physics']:>8.1f} {b['rays']:>7.1f} {b['camera']:>7.1f} {b['rest']:>7.1f}")
+
+
+REPO_DIR = Path(__file__).resolve().parents[1]
+SHIPPED_AGENT = REPO_DIR / "models" / "sonar-agent" / "agent.zip"
+DRIVERS = ("sonar",)
+
+
+def parse_tracks(spec: str) -> list[str]:
+    """``all``, ``split:NAME``, shipped names or track files, comma-separated; in the order given."""
+    from racing.tracks.catalog import tracks_in_split
+
+    sources: list[str] = []
+    for item in (part.strip() for part in spec.split(",")):
+        if not item:
+            continue
+        if item == "all":
+            sources += [t.name for t in sorted(shipped_tracks(), key=lambda t: (SPLITS.index(t.split), t.name))]
+        elif item.startswith("split:"):
+            split = item.split(":", 1)[1]
+            if split not in SPLITS:
+                raise TrackError(item, f"unknown split {split!r}; splits are {', '.join(SPLITS)}")
+            sources += sorted(t.name for t in tracks_in_split(split))
+        else:
+            resolve_track(item)
+            sources.append(item)
+    if not sources:
+        raise TrackError(spec, "no tracks selected")
+    return list(dict.fromkeys(sources))
+
+
+@app.command("train-agent")
+def train_agent_command(
+    config: Path = typer.Option(None, "--config", help="A TOML file of AgentConfig keys (see pipelines/)."),
+    out: Path = typer.Option(Path("runs/sonar-agent"), "--out", help="Directory for checkpoints and logs."),
+    algo: str = typer.Option(None, "--algo", help="ppo or a2c (overrides the config)."),
+    steps: int = typer.Option(None, "--steps", min=1, help="Total env steps (overrides the config)."),
+    seed: int = typer.Option(None, "--seed", help="Seed (overrides the config)."),
+    procedural: bool = typer.Option(None, "--procedural/--no-procedural",
+                                    help="Also train on procedurally generated tracks (overrides the config)."),
+    resume: Path = typer.Option(None, "--resume", help="Continue from this checkpoint up to the total steps."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Train a sonar agent (stable-baselines3 PPO or A2C) on the train tracks, headless."""
+    import dataclasses
+
+    from racing.agents.checkpoint import CheckpointError
+    from racing.agents.config import AgentConfig, ConfigError
+    from racing.agents.train import TrainingDiverged, train_agent
+
+    overrides = {k: v for k, v in dict(algorithm=algo, total_steps=steps, seed=seed, procedural=procedural).items()
+                 if v is not None}
+    try:
+        base = AgentConfig.from_toml(config) if config is not None else AgentConfig()
+        agent_config = dataclasses.replace(base, **overrides)
+        result = train_agent(agent_config, out, resume=resume, progress=progress)
+    except (ConfigError, CheckpointError, TrackError, TrainingDiverged) as err:
+        _fail(str(err))
+    best = "" if result.best_dev_mean_m is None else f"; best dev mean {result.best_dev_mean_m:.0f} m in {result.best_path}"
+    typer.echo(f"trained {result.num_timesteps:,} steps in {result.wall_time_s / 60:.1f} min; "
+               f"last checkpoint {result.last_path}{best}")
+
+
+@app.command()
+def evaluate(
+    driver: str = typer.Option("sonar", "--driver", help=f"Who drives: {', '.join(DRIVERS)}."),
+    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint; the shipped agent by default."),
+    tracks: str = typer.Option("split:dev,split:test", "--tracks",
+                               help="all, split:train|dev|test, track names or files, comma-separated."),
+    episodes: int = typer.Option(5, "--episodes", min=1, help="Episodes per track (seeded start jitter)."),
+    seed: int = typer.Option(0, "--seed", help="Episode k of every track uses seed + k."),
+    max_laps: int = typer.Option(3, "--max-laps", min=1, help="Episode cap in laps."),
+    max_seconds: float = typer.Option(1200.0, "--max-seconds", min=1.0, help="Episode cap in simulated seconds."),
+    workers: int = typer.Option(None, "--workers", min=1, help="Processes; the number of cores by default."),
+    json_out: Path = typer.Option(None, "--json", help="Write the table and every episode as JSON."),
+    plot: Path = typer.Option(None, "--plot", help="Write a PNG of the distances per track."),
+    video: Path = typer.Option(None, "--video", help="Record the first track's first episode as MP4."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Roll-out distance of a driver on tracks, like the paper's Table 1 (held-out tracks by default)."""
+    from functools import partial
+
+    from racing.agents.checkpoint import CheckpointError
+    from racing.agents.policy import SonarAgent
+    from racing.evaluation.report import format_table, plot_distances, summarise, write_json
+    from racing.evaluation.rollout import EpisodeCap
+    from racing.evaluation.rollout import evaluate as run_evaluation
+    from racing.evaluation.video import record_video
+
+    if driver not in DRIVERS:
+        _fail(f"--driver: unknown driver {driver!r}; choose one of {', '.join(DRIVERS)}")
+    agent_path = agent or SHIPPED_AGENT
+    try:
+        sources = parse_tracks(tracks)
+        SonarAgent.load(agent_path)
+    except (TrackError, CheckpointError) as err:
+        _fail(str(err))
+    cap = EpisodeCap(max_laps=max_laps, max_sim_time_s=max_seconds)
+    results = run_evaluation(partial(SonarAgent.load, agent_path), sources, episodes, seed, cap, workers, progress)
+    rows = summarise(results, driver)
+    typer.echo(format_table(rows, cap))
+    if json_out is not None:
+        write_json(json_out, rows, results, cap, {"driver": driver, "agent": str(agent_path), "seed": seed})
+        typer.echo(f"wrote {json_out}")
+    if plot is not None:
+        plot_distances(rows, plot, cap)
+        typer.echo(f"wrote {plot}")
+    if video is not None:
+        result = record_video(SonarAgent.load(agent_path), sources[0], seed, video, cap)
+        typer.echo(f"wrote {video}: {result.track}, {result.distance_m:.0f} m, ended by {result.end}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -10,10 +11,9 @@ from typing import Any, Sequence
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-import pybullet
-from pybullet_utils.bullet_client import BulletClient
 
 from racing.sim.car import Car, CarParams
+from racing.sim.client import BulletClient, direct_client
 from racing.sim.sensors import Camera, CameraConfig, Sonar, TrackLocator
 from racing.sim.sensors import ray_angles as resolve_ray_angles
 from racing.sim.world import TrackWorld, WorldConfig
@@ -24,6 +24,13 @@ from racing.tracks.geometry import Track, build_track
 OBSERVATIONS = ("sonar", "camera", "both")
 ACTIONS = ("steer_accel", "steer_throttle_brake")
 PROCEDURAL = "procedural"
+
+
+@functools.lru_cache(maxsize=256)
+def procedural_track(seed: int) -> Track:
+    """The procedural track of ``seed`` (cached: a training pool of seeds is built once)."""
+    name = f"{PROCEDURAL}:{seed}"
+    return build_track(generate_track_spec(seed), name)
 
 
 @dataclass(frozen=True)
@@ -174,21 +181,19 @@ class TrackEnv(gym.Env):
             seed = int(self.np_random.integers(2**31))
             return f"{PROCEDURAL}:{seed}", build_track(generate_track_spec(seed), f"{PROCEDURAL}:{seed}")
         if source.startswith(PROCEDURAL + ":"):
-            seed = int(source.split(":", 1)[1])
-            if source == self._world_key and self.track is not None:
-                return source, self.track
-            return source, build_track(generate_track_spec(seed), source)
+            return source, procedural_track(int(source.split(":", 1)[1]))
         return source, resolve_track(source)
 
     def _load_world(self, key: str, track: Track) -> None:
         if key == self._world_key and self._world is not None:
             return
         if self._client is None:
-            self._client = BulletClient(connection_mode=pybullet.DIRECT)
+            self._client = direct_client()
         else:
             self._world.remove()
             self._client.resetSimulation()
-        self._world = TrackWorld(track, self._client, self.config.world)
+        self._world = TrackWorld(track, self._client, self.config.world,
+                                 visuals=self._uses_camera or self.render_mode is not None)
         self._world_key = key
         self.track = track
         self._sonar = Sonar(self._world, self.ray_angles_deg, self.config.max_range_m)

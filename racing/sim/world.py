@@ -110,7 +110,9 @@ def write_obj(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> None:
 class TrackWorld:
     """The pybullet client and every body of one track."""
 
-    def __init__(self, track: Track, client: BulletClient, config: WorldConfig = WorldConfig()) -> None:
+    def __init__(self, track: Track, client: BulletClient, config: WorldConfig = WorldConfig(),
+                 visuals: bool = True) -> None:
+        """``visuals=False`` builds only the edge walls the sonar sees: enough without a camera or renderer."""
         self.track = track
         self.config = config
         self.client = client
@@ -126,7 +128,7 @@ class TrackWorld:
         self._chunk_bodies: list[list[int]] = []
         self._chunk_colours: list[list[tuple]] = []
         centres, radii = [], []
-        for lo, hi in self._chunks():
+        for lo, hi in (self._chunks() if visuals else []):
             bodies, colours = self._build_chunk(lo, hi)
             self._chunk_bodies.append(bodies)
             self._chunk_colours.append(colours)
@@ -134,7 +136,7 @@ class TrackWorld:
             centre = pts.mean(axis=0)
             centres.append(centre)
             radii.append(float(np.linalg.norm(pts - centre, axis=1).max()) + c.runoff_m + 10.0)
-        self.chunk_centres = np.array(centres)
+        self.chunk_centres = np.array(centres).reshape(-1, 2)
         self.chunk_radii = np.array(radii)
         self._visible = np.ones(len(centres), dtype=bool)
         self.edge_body = self._build_edge_walls()

@@ -1,10 +1,9 @@
 import math
 
 import numpy as np
-import pybullet
 import pytest
-from pybullet_utils.bullet_client import BulletClient
 
+from racing.sim.client import direct_client
 from racing.sim.sensors import (TORCS_RAY_ANGLES_DEG, UNIFORM_RAY_ANGLES_DEG, Camera, Sonar, TrackLocator,
                                 ray_angles)
 from racing.sim.world import Surface, TrackWorld
@@ -13,7 +12,7 @@ from racing.tracks.io import load_track
 
 @pytest.fixture
 def circle_world(circle_track_file):
-    client = BulletClient(connection_mode=pybullet.DIRECT)
+    client = direct_client()
     world = TrackWorld(load_track(circle_track_file), client)
     yield world
     client.disconnect()

@@ -1,0 +1,107 @@
+"""The sonar agent's training configuration: one frozen dataclass, loadable from a TOML file."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from racing.envs.track_env import TrackEnvConfig
+
+ALGORITHMS = ("ppo", "a2c")
+
+
+class ConfigError(ValueError):
+    """A training config that cannot be used; the message names the source and the key."""
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """How to train a sonar agent. ``n_steps`` is per env and rollout; A2C ignores the PPO-only
+    ``batch_size``, ``n_epochs`` and ``clip_range``."""
+
+    algorithm: str = "ppo"
+    total_steps: int = 3_000_000  # env steps over all envs
+    seed: int = 0
+    train_tracks: tuple[str, ...] = ("sweepfield",)  # shipped train-split names or train-split files
+    procedural: bool = False  # also train on procedurally generated tracks
+    procedural_tracks: int = 200  # the pool: generator seeds 0 … N-1 (``racing tracks generate --seed``)
+    procedural_share: float = 0.5  # share of the envs that draw from the pool when ``procedural``
+    n_envs: int = 8  # envs stepped in this one process (DummyVecEnv)
+    n_steps: int = 256
+    batch_size: int = 512
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    hidden_sizes: tuple[int, ...] = (64, 64)  # per layer, leaky ReLU, separate actor and critic
+    log_std_init: float = -0.5
+    # what the agent senses and does: recorded in the checkpoint and used again to evaluate it
+    action: str = "steer_accel"
+    ray_angles: str | tuple[float, ...] = "uniform"
+    control_hz: float = 20.0
+    include_pose: bool = False  # add the angle to the track axis and the lateral position
+    sensor_noise_std: float = 0.0  # training-time noise on the normalised rays
+    episode_steps: int = 6000  # training episode step limit (5 simulated minutes at 20 Hz)
+    # bookkeeping
+    eval_track: str = "meadow"  # the dev track the best checkpoint is chosen on
+    eval_every_steps: int = 100_000
+    eval_episodes: int = 3
+    eval_max_laps: int = 2
+    checkpoint_every_steps: int = 100_000
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise ConfigError(f"algorithm must be one of {ALGORITHMS}, not {self.algorithm!r}")
+        for name in ("total_steps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_every_steps",
+                     "eval_episodes", "eval_max_laps", "checkpoint_every_steps", "episode_steps", "procedural_tracks"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, not {getattr(self, name)}")
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ConfigError(f"hidden_sizes must be positive layer widths, not {self.hidden_sizes}")
+        if not 0.0 <= self.procedural_share < 1.0:
+            raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
+        if not self.train_tracks and not self.procedural:
+            raise ConfigError("train_tracks is empty and procedural is off: nothing to train on")
+
+    def env_config(self) -> TrackEnvConfig:
+        return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,
+                              include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict, source: str = "config") -> "AgentConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}")
+        values = dict(values)
+        for key in ("train_tracks", "hidden_sizes"):
+            if key in values:
+                values[key] = tuple(values[key])
+        if isinstance(values.get("ray_angles"), list):
+            values["ray_angles"] = tuple(float(a) for a in values["ray_angles"])
+        try:
+            return cls(**values)
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from None
+        except TypeError as err:
+            raise ConfigError(f"{source}: {err}") from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "AgentConfig":
+        path = Path(path)
+        try:
+            values = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: no such config file") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"{path}: not valid TOML: {err}") from None
+        return cls.from_dict(values.get("agent", values), str(path))

@@ -1,0 +1,203 @@
+"""Train a sonar agent with stable-baselines3: the loop is the library's, the bookkeeping is ours.
+
+Envs step in this one process (``DummyVecEnv``): on 2 cores that beat subprocesses. Training logs
+to TensorBoard and CSV under ``out_dir/logs``, evaluates on the dev track every
+``eval_every_steps`` and keeps ``best.zip`` (highest mean dev distance, ties to the faster), and
+writes ``last.zip`` every ``checkpoint_every_steps`` and at the end.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3 import A2C, PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+from tqdm import tqdm
+
+import racing
+from racing.agents.checkpoint import (CheckpointError, describe, parameters_finite, read_metadata,
+                                      save_checkpoint)
+from racing.agents.config import AgentConfig, ConfigError
+from racing.agents.policy import SonarAgent, policy_kwargs
+from racing.envs.track_env import PROCEDURAL, TrackEnv
+from racing.evaluation.rollout import EpisodeCap, evaluate
+from racing.tracks.catalog import resolve_track
+
+ALGORITHM_CLASSES = {"ppo": PPO, "a2c": A2C}
+ENV_FIELDS = ("action", "ray_angles", "control_hz", "include_pose")
+
+
+class TrainingDiverged(RuntimeError):
+    """NaN or infinity in observations, rewards or parameters: training stopped, nothing saved."""
+
+
+@dataclass
+class TrainingResult:
+    last_path: Path
+    best_path: Path | None
+    best_dev_mean_m: float | None
+    num_timesteps: int
+    wall_time_s: float
+
+
+def check_train_tracks(config: AgentConfig) -> None:
+    """Only train-split tracks may be trained on: the dev and test tracks stay unseen."""
+    for source in config.train_tracks:
+        track = resolve_track(source)
+        if track.split != "train":
+            raise ConfigError(f"train_tracks: {source!r} is a {track.split} track; train only on train tracks")
+
+
+def track_sources_per_env(config: AgentConfig) -> list[list[str]]:
+    """Each env's tracks: ``procedural_share`` of the envs draw procedural tracks, the rest the train tracks."""
+    n_procedural = round(config.n_envs * config.procedural_share) if config.procedural else 0
+    if config.train_tracks:
+        n_procedural = min(n_procedural, config.n_envs - 1)
+    else:
+        n_procedural = config.n_envs
+    pool = [f"{PROCEDURAL}:{seed}" for seed in range(config.procedural_tracks)]
+    return [pool] * n_procedural + [list(config.train_tracks)] * (config.n_envs - n_procedural)
+
+
+def _make_train_env(tracks: list[str], config: AgentConfig):
+    return racing.make_env(track=tracks, observation="sonar", config=config.env_config(),
+                           max_episode_steps=config.episode_steps)
+
+
+def make_train_vec_env(config: AgentConfig) -> DummyVecEnv:
+    envs = [partial(_make_train_env, tracks, config) for tracks in track_sources_per_env(config)]
+    vec_env = DummyVecEnv([partial(_monitored, fn) for fn in envs])
+    vec_env.seed(config.seed)
+    return vec_env
+
+
+def _monitored(make):
+    from stable_baselines3.common.monitor import Monitor
+
+    return Monitor(make())
+
+
+def build_model(config: AgentConfig, vec_env, tensorboard_dir: Path | None = None):
+    common = dict(policy="MlpPolicy", env=vec_env, learning_rate=config.learning_rate, n_steps=config.n_steps,
+                  gamma=config.gamma, gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
+                  vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, policy_kwargs=policy_kwargs(config),
+                  seed=config.seed, device="cpu", verbose=0)
+    if config.algorithm == "ppo":
+        return PPO(batch_size=config.batch_size, n_epochs=config.n_epochs, clip_range=config.clip_range, **common)
+    return A2C(**common)
+
+
+class TrainingMonitor(BaseCallback):
+    """NaN guard, periodic checkpoints and dev evaluation with best-checkpoint keeping."""
+
+    def __init__(self, config: AgentConfig, out_dir: Path, env_for_metadata: TrackEnv,
+                 best_dev_mean_m: float | None, best_dev_time_s: float | None, started: float) -> None:
+        super().__init__()
+        self.config = config
+        self.out_dir = out_dir
+        self.env_for_metadata = env_for_metadata
+        self.best = (best_dev_mean_m, -(best_dev_time_s or 0.0)) if best_dev_mean_m is not None else None
+        self.started = started
+        self.next_eval = None
+        self.next_checkpoint = None
+
+    def _on_training_start(self) -> None:
+        c = self.config
+        self.next_eval = (self.num_timesteps // c.eval_every_steps + 1) * c.eval_every_steps
+        self.next_checkpoint = (self.num_timesteps // c.checkpoint_every_steps + 1) * c.checkpoint_every_steps
+
+    def _on_rollout_start(self) -> None:
+        if not parameters_finite(self.model):
+            raise TrainingDiverged(f"the policy's parameters became NaN or infinite after {self.num_timesteps} "
+                                   f"steps; the last good checkpoint in {self.out_dir} is untouched")
+
+    def _on_step(self) -> bool:
+        observations, rewards = self.locals["new_obs"], self.locals["rewards"]
+        if not (np.all(np.isfinite(observations)) and np.all(np.isfinite(rewards))):
+            raise TrainingDiverged(f"an observation or reward became NaN or infinite at step {self.num_timesteps}; "
+                                   f"the last good checkpoint in {self.out_dir} is untouched")
+        if self.num_timesteps >= self.next_checkpoint:
+            self.save("last.zip")
+            self.next_checkpoint += self.config.checkpoint_every_steps
+        if self.num_timesteps >= self.next_eval:
+            self.evaluate_dev()
+            self.next_eval += self.config.eval_every_steps
+        return True
+
+    def metadata(self, dev_eval: dict | None = None) -> dict:
+        extra = {"wall_time_s": round(time.perf_counter() - self.started, 1)}
+        if dev_eval is not None:
+            extra["dev_eval"] = dev_eval
+        return describe(self.model, self.config, self.env_for_metadata, extra)
+
+    def save(self, name: str, dev_eval: dict | None = None) -> Path:
+        return save_checkpoint(self.model, self.out_dir / name, self.metadata(dev_eval))
+
+    def evaluate_dev(self) -> None:
+        c = self.config
+        agent = SonarAgent(self.model.policy, c.env_config())
+        self.model.policy.set_training_mode(False)
+        results = evaluate(lambda: agent, [c.eval_track], c.eval_episodes, seed=10_000,
+                           cap=EpisodeCap(max_laps=c.eval_max_laps), workers=1, progress=False)
+        distances = [r.distance_m for r in results]
+        mean_m, sim_time_s = float(np.mean(distances)), float(np.mean([r.sim_time_s for r in results]))
+        self.logger.record("dev/mean_distance_m", mean_m)
+        self.logger.record("dev/min_distance_m", float(np.min(distances)))
+        self.logger.record("dev/mean_speed_mps", float(np.mean([r.mean_speed_mps for r in results])))
+        score = (mean_m, -sim_time_s)
+        improved = self.best is None or score > self.best
+        dev_eval = {"track": c.eval_track, "episodes": c.eval_episodes, "mean_m": round(mean_m, 1),
+                    "min_m": round(float(np.min(distances)), 1), "mean_sim_time_s": round(sim_time_s, 1),
+                    "at_step": int(self.num_timesteps)}
+        if improved:
+            self.best = score
+            self.save("best.zip", dev_eval)
+        tqdm.write(f"step {self.num_timesteps:>9,}  dev {c.eval_track}: mean {mean_m:7.0f} m, "
+                   f"min {np.min(distances):7.0f} m, {sim_time_s:5.0f} s{'  (best)' if improved else ''}")
+
+
+def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | None = None,
+                progress: bool = True) -> TrainingResult:
+    """Train (or resume) an agent per ``config``; checkpoints and logs go to ``out_dir``."""
+    out_dir = Path(out_dir)
+    check_train_tracks(config)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    vec_env = make_train_vec_env(config)
+    algorithm = ALGORITHM_CLASSES[config.algorithm]
+    best_mean, best_time = None, None
+    if resume is not None:
+        metadata = read_metadata(resume)
+        recorded = AgentConfig.from_dict(metadata["config"], f"{resume}: config")
+        for name in ENV_FIELDS + ("algorithm", "hidden_sizes"):
+            if getattr(recorded, name) != getattr(config, name):
+                raise CheckpointError(f"{resume}: trained with {name}={getattr(recorded, name)!r}, "
+                                      f"but the config says {getattr(config, name)!r}")
+        model = algorithm.load(resume, env=vec_env, device="cpu")
+        if not parameters_finite(model):
+            raise CheckpointError(f"{resume}: the policy has NaN or infinite parameters")
+        best_file = out_dir / "best.zip"
+        if best_file.exists():
+            best_eval = read_metadata(best_file).get("dev_eval", {})
+            best_mean, best_time = best_eval.get("mean_m"), best_eval.get("mean_sim_time_s")
+    else:
+        model = build_model(config, vec_env)
+    model.set_logger(configure(str(out_dir / "logs"), ["csv", "tensorboard"]))
+    env_for_metadata = vec_env.envs[0].unwrapped
+    monitor = TrainingMonitor(config, out_dir, env_for_metadata, best_mean, best_time, started)
+    remaining = config.total_steps - model.num_timesteps
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=monitor, progress_bar=progress,
+                    reset_num_timesteps=resume is None)
+    last = monitor.save("last.zip")
+    vec_env.close()
+    best = out_dir / "best.zip"
+    return TrainingResult(last_path=last, best_path=best if best.exists() else None,
+                          best_dev_mean_m=None if monitor.best is None else monitor.best[0],
+                          num_timesteps=int(model.num_timesteps), wall_time_s=time.perf_counter() - started)

@@ -1,0 +1,153 @@
+"""Roll-out distance: drive episodes with a :class:`Driver` and record how far each got.
+
+Distance is the env's net progress along the centre line (``info["distance_m"]``), not the
+odometer, so circling, reversing or cutting corners earns nothing. Every episode is capped by
+:class:`EpisodeCap` (3 laps or 20 simulated minutes by default), so the maximum is bounded and
+comparable across tracks.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from dataclasses import dataclass, replace
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+from gymnasium.wrappers import TimeLimit
+from tqdm import tqdm
+
+from racing.envs.track_env import TrackEnv, TrackEnvConfig
+
+
+class Driver(Protocol):
+    """Anything that drives: an agent on sonar, a CNN-fed agent, a scripted controller."""
+
+    observation: str  # the env observation it needs: "sonar", "camera" or "both"
+    env_config: TrackEnvConfig  # the env it expects (sensors, action, control rate)
+
+    def reset(self) -> None:
+        """Forget the last episode (frame history and the like)."""
+
+    def act(self, observation, info: dict) -> np.ndarray:
+        """The action for this step."""
+
+
+@dataclass(frozen=True)
+class EpisodeCap:
+    max_laps: int = 3
+    max_sim_time_s: float = 1200.0
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    track: str
+    split: str
+    episode: int
+    seed: int
+    distance_m: float
+    laps: int
+    end: str  # off_track, crashed, stuck, backwards, lap_limit or time_limit
+    sim_time_s: float
+    steps: int
+
+    @property
+    def mean_speed_mps(self) -> float:
+        return self.distance_m / self.sim_time_s if self.sim_time_s > 0 else 0.0
+
+
+def make_eval_env(driver: Driver, track: str, cap: EpisodeCap, render_mode: str | None = None):
+    """The env ``driver`` was trained in, without sensor noise, capped by ``cap``."""
+    config = replace(driver.env_config, max_laps=cap.max_laps, sensor_noise_std=0.0)
+    env = TrackEnv(track, observation=driver.observation, render_mode=render_mode, config=config)
+    return TimeLimit(env, max_episode_steps=int(round(cap.max_sim_time_s * config.control_hz)))
+
+
+def run_episode(driver: Driver, env, episode: int, seed: int,
+                on_step: Callable[[object, dict], None] | None = None) -> EpisodeResult:
+    """Drive one episode from ``env.reset(seed=seed)`` until it terminates or is truncated."""
+    driver.reset()
+    observation, info = env.reset(seed=seed)
+    steps = 0
+    while True:
+        observation, _, terminated, truncated, info = env.step(driver.act(observation, info))
+        steps += 1
+        if on_step is not None:
+            on_step(env, info)
+        if terminated or truncated:
+            break
+    end = info["termination"] or info["truncation"] or "time_limit"
+    loaded = env.unwrapped.track
+    return EpisodeResult(track=loaded.name, split=loaded.split, episode=episode, seed=seed,
+                         distance_m=float(info["distance_m"]), laps=int(info["laps"]), end=end,
+                         sim_time_s=float(info["sim_time_s"]), steps=steps)
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Episode ``episode`` of every track starts from the same seed: tracks are comparable."""
+    return seed + episode
+
+
+class _Worker:
+    """One process's driver and envs (one per track, reused across its episodes)."""
+
+    def __init__(self, make_driver: Callable[[], Driver], cap: EpisodeCap) -> None:
+        self.driver = make_driver()
+        self.cap = cap
+        self.envs: dict[str, object] = {}
+
+    def __call__(self, task: tuple[str, int, int]) -> EpisodeResult:
+        track, episode, seed = task
+        if track not in self.envs:
+            self.envs[track] = make_eval_env(self.driver, track, self.cap)
+        return run_episode(self.driver, self.envs[track], episode, seed)
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+
+
+_worker: _Worker | None = None
+
+
+def _init_worker(make_driver, cap) -> None:
+    global _worker
+    import torch
+
+    torch.set_num_threads(1)
+    _worker = _Worker(make_driver, cap)
+
+
+def _run_task(task):
+    return _worker(task)
+
+
+def evaluate(make_driver: Callable[[], Driver], tracks: Sequence[str], episodes: int, seed: int = 0,
+             cap: EpisodeCap = EpisodeCap(), workers: int | None = None, progress: bool = True) -> list[EpisodeResult]:
+    """``episodes`` episodes on each of ``tracks``, in ``workers`` processes (the cores by default).
+
+    ``make_driver`` builds the driver once per process; with several workers it must pickle
+    (a module-level function or a ``functools.partial`` of one). Results come back in task order
+    and do not depend on the number of workers.
+    """
+    tasks = [(track, k, episode_seed(seed, k)) for track in tracks for k in range(episodes)]
+    workers = min(workers or os.cpu_count() or 1, len(tasks))
+    bar = tqdm(total=len(tasks), desc="episodes", unit="ep", disable=not progress)
+    results: list[EpisodeResult] = []
+    if workers <= 1:
+        worker = _Worker(make_driver, cap)
+        try:
+            for task in tasks:
+                results.append(worker(task))
+                bar.update()
+        finally:
+            worker.close()
+            bar.close()
+        return results
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(workers, initializer=_init_worker, initargs=(make_driver, cap)) as pool:
+        for result in pool.imap(_run_task, tasks):
+            results.append(result)
+            bar.update()
+    bar.close()
+    return results
