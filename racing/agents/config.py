@@ -47,6 +47,7 @@ class AgentConfig:
     control_hz: float = 20.0
     include_pose: bool = False  # add the angle to the track axis and the lateral position
     sensor_noise_std: float = 0.0  # training-time noise on the normalised rays
+    termination_penalty: float = 20.0  # reward subtracted when a training episode terminates
     episode_steps: int = 6000  # training episode step limit (5 simulated minutes at 20 Hz)
     # bookkeeping
     eval_track: str = "meadow"  # the dev track the best checkpoint is chosen on
@@ -54,12 +55,14 @@ class AgentConfig:
     eval_episodes: int = 3
     eval_max_laps: int = 2
     checkpoint_every_steps: int = 100_000
+    torch_threads: int = 1  # the small MLP updates fastest on one thread; envs step in this process anyway
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
             raise ConfigError(f"algorithm must be one of {ALGORITHMS}, not {self.algorithm!r}")
         for name in ("total_steps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_every_steps",
-                     "eval_episodes", "eval_max_laps", "checkpoint_every_steps", "episode_steps", "procedural_tracks"):
+                     "eval_episodes", "eval_max_laps", "checkpoint_every_steps", "episode_steps", "procedural_tracks",
+                     "torch_threads"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, not {getattr(self, name)}")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
@@ -71,7 +74,8 @@ class AgentConfig:
 
     def env_config(self) -> TrackEnvConfig:
         return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,
-                              include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std)
+                              include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
+                              termination_penalty=self.termination_penalty)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -14,6 +14,7 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
+import torch
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
@@ -168,6 +169,7 @@ def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | N
     out_dir = Path(out_dir)
     check_train_tracks(config)
     out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(config.torch_threads)
     started = time.perf_counter()
     vec_env = make_train_vec_env(config)
     algorithm = ALGORITHM_CLASSES[config.algorithm]

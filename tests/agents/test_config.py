@@ -1,0 +1,43 @@
+import pytest
+
+from racing.agents.config import AgentConfig, ConfigError
+from racing.agents.train import check_train_tracks, track_sources_per_env
+
+
+def test_toml_round_trip_and_unknown_keys(tmp_path):
+    path = tmp_path / "agent.toml"
+    path.write_text('algorithm = "a2c"\nhidden_sizes = [32, 32]\ntrain_tracks = ["sweepfield"]\n')
+    config = AgentConfig.from_toml(path)
+    assert config.algorithm == "a2c" and config.hidden_sizes == (32, 32)
+    assert AgentConfig.from_dict(config.to_dict()) == config
+    path.write_text("learning_rat = 0.1\n")
+    with pytest.raises(ConfigError, match=r"agent.toml: unknown key\(s\) \['learning_rat'\]"):
+        AgentConfig.from_toml(path)
+    path.write_text("total_steps = [\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        AgentConfig.from_toml(path)
+
+
+@pytest.mark.parametrize("values, message", [
+    ({"algorithm": "dqn"}, "algorithm must be one of"),
+    ({"n_envs": 0}, "n_envs must be at least 1"),
+    ({"hidden_sizes": []}, "hidden_sizes"),
+    ({"train_tracks": [], "procedural": False}, "nothing to train on"),
+])
+def test_bad_values_are_named(values, message):
+    with pytest.raises(ConfigError, match=message):
+        AgentConfig.from_dict(values, "test")
+
+
+def test_dev_and_test_tracks_are_never_trained_on():
+    check_train_tracks(AgentConfig(train_tracks=("sweepfield",)))
+    for held_out in ("meadow", "switchback", "monza"):
+        with pytest.raises(ConfigError, match="train only on train tracks"):
+            check_train_tracks(AgentConfig(train_tracks=(held_out,)))
+
+
+def test_procedural_share_splits_the_envs():
+    sources = track_sources_per_env(AgentConfig(n_envs=8, procedural=True, procedural_tracks=3))
+    assert sources.count(["sweepfield"]) == 4
+    assert sources.count(["procedural:0", "procedural:1", "procedural:2"]) == 4
+    assert track_sources_per_env(AgentConfig(n_envs=2)) == [["sweepfield"], ["sweepfield"]]

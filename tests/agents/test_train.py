@@ -1,0 +1,114 @@
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+
+import racing
+from racing.agents.checkpoint import CheckpointError, read_metadata, save_checkpoint
+from racing.agents.config import AgentConfig
+from racing.agents.policy import SonarAgent
+from racing.agents.train import TrainingDiverged, train_agent
+
+SMOKE = AgentConfig(total_steps=2048, n_envs=2, n_steps=256, batch_size=256, n_epochs=2, procedural=True,
+                    procedural_tracks=2, eval_every_steps=1024, checkpoint_every_steps=1024, eval_episodes=1,
+                    eval_max_laps=1, seed=3)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("agent")
+    return out, train_agent(SMOKE, out, progress=False)
+
+
+def test_smoke_training_writes_self_describing_checkpoints(trained):
+    out, result = trained
+    assert result.num_timesteps == 2048 and result.last_path == out / "last.zip"
+    assert result.best_path == out / "best.zip"
+    meta = read_metadata(result.last_path)
+    assert meta["racing_version"] == racing.__version__ and meta["num_timesteps"] == 2048 and meta["seed"] == 3
+    assert meta["algorithm"] == "ppo" and AgentConfig.from_dict(meta["config"]) == SMOKE
+    assert meta["env"]["observation"] == "sonar" and len(meta["env"]["ray_angles_deg"]) == 19
+    assert meta["observation_space"]["shape"] == [21] and meta["action_space"]["shape"] == [2]
+    assert "dev_eval" in read_metadata(result.best_path)
+    assert (out / "logs" / "progress.csv").read_text().startswith(("rollout", "time", "train", "dev"))
+    assert list((out / "logs").glob("events.out.tfevents.*"))
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_checkpoint_loads_back_to_identical_predictions(trained):
+    out, result = trained
+    observations = np.random.default_rng(0).uniform(0.0, 1.0, (64, 21)).astype(np.float32)
+    model = PPO.load(result.last_path, device="cpu")
+    expected, _ = model.predict(observations, deterministic=True)
+    agent = SonarAgent.load(result.last_path)
+    np.testing.assert_array_equal(agent.actions(observations), expected)
+    assert agent.env_config == SMOKE.env_config() and agent.num_rays == 19
+
+
+def test_training_resumes_from_a_checkpoint(trained, tmp_path):
+    out, result = trained
+    longer = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 3072})
+    resumed = train_agent(longer, tmp_path, resume=result.last_path, progress=False)
+    assert resumed.num_timesteps == 3072
+    assert read_metadata(resumed.last_path)["num_timesteps"] == 3072
+    other = AgentConfig.from_dict({**SMOKE.to_dict(), "hidden_sizes": [8]})
+    with pytest.raises(CheckpointError, match="hidden_sizes"):
+        train_agent(other, tmp_path, resume=result.last_path, progress=False)
+
+
+def test_a2c_is_selectable(tmp_path):
+    config = AgentConfig.from_dict({**SMOKE.to_dict(), "algorithm": "a2c", "n_steps": 16, "total_steps": 512,
+                                    "procedural": False})
+    result = train_agent(config, tmp_path, progress=False)
+    assert read_metadata(result.last_path)["algorithm"] == "a2c"
+    SonarAgent.load(result.last_path)
+
+
+def test_nan_parameters_stop_training_and_spare_the_last_checkpoint(trained, tmp_path, monkeypatch):
+    out, result = trained
+    good = (tmp_path / "last.zip")
+    good.write_bytes(result.last_path.read_bytes())
+    before = good.read_bytes()
+    original_train = PPO.train
+
+    def poisoned_train(self):
+        original_train(self)
+        with torch.no_grad():
+            next(self.policy.parameters()).fill_(float("nan"))
+
+    monkeypatch.setattr(PPO, "train", poisoned_train)
+    longer = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 8192})
+    with pytest.raises(TrainingDiverged, match="NaN or infinite"):
+        train_agent(longer, tmp_path, resume=good, progress=False)
+    assert good.read_bytes() == before
+    model = PPO.load(good, device="cpu")
+    with torch.no_grad():
+        next(model.policy.parameters()).fill_(float("nan"))
+    with pytest.raises(CheckpointError, match="refusing to save"):
+        save_checkpoint(model, good, {})
+    assert good.read_bytes() == before
+
+
+def test_broken_checkpoints_are_named(trained, tmp_path):
+    out, result = trained
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        read_metadata(tmp_path / "missing.zip")
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(result.last_path.read_bytes()[:2000])
+    with pytest.raises(CheckpointError, match="truncated.zip: not a checkpoint"):
+        SonarAgent.load(truncated)
+    foreign = tmp_path / "foreign.zip"
+    with zipfile.ZipFile(foreign, "w") as archive:
+        archive.writestr("data", "{}")
+    with pytest.raises(CheckpointError, match="no racing.json inside"):
+        SonarAgent.load(foreign)
+    future = tmp_path / "future.zip"
+    future.write_bytes(result.last_path.read_bytes())
+    meta = read_metadata(future)
+    with zipfile.ZipFile(future, "a") as archive, pytest.warns(UserWarning, match="Duplicate name"):
+        archive.writestr("racing.json", json.dumps({**meta, "format_version": 99}))  # the later entry wins
+    with pytest.raises(CheckpointError, match="format version 99"):
+        read_metadata(future)
