@@ -56,3 +56,43 @@ def test_bench_runs_and_reports_the_breakdown():
     assert result.exit_code == 0, result.output
     line = next(l for l in result.output.splitlines() if l.startswith("sonar"))
     assert float(line.split()[1]) > 0
+
+
+def test_train_agent_then_evaluate_it(tmp_path, circle_track_file):
+    config = tmp_path / "agent.toml"
+    config.write_text("total_steps = 1024\nn_envs = 2\nn_steps = 256\nbatch_size = 256\nn_epochs = 1\n"
+                      "eval_every_steps = 100000\n")
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["train-agent", "--config", str(config), "--out", str(out), "--seed", "2",
+                                 "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "trained 1,024 steps" in result.output and (out / "last.zip").exists()
+    report = tmp_path / "eval.json"
+    result = runner.invoke(app, ["evaluate", "--agent", str(out / "last.zip"), "--tracks", str(circle_track_file),
+                                 "--episodes", "2", "--workers", "1", "--json", str(report), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "circle" in result.output and "min m" in result.output
+    row = json.loads(report.read_text())["tracks"][0]
+    assert row["track"] == "circle" and row["episodes"] == 2 and row["min_m"] <= row["mean_m"] <= row["max_m"]
+
+
+def test_train_agent_rejects_bad_config_and_held_out_tracks(tmp_path):
+    config = tmp_path / "agent.toml"
+    config.write_text("n_env = 2\n")
+    result = runner.invoke(app, ["train-agent", "--config", str(config), "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2 and "unknown key(s) ['n_env']" in result.output
+    config.write_text('train_tracks = ["meadow"]\n')
+    result = runner.invoke(app, ["train-agent", "--config", str(config), "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2 and "dev track" in result.output
+    assert "Traceback" not in result.output
+
+
+def test_evaluate_names_bad_inputs(tmp_path):
+    result = runner.invoke(app, ["evaluate", "--tracks", "nowhere"])
+    assert result.exit_code == 2 and "nowhere: no such track" in result.output
+    result = runner.invoke(app, ["evaluate", "--tracks", "split:holdout"])
+    assert result.exit_code == 2 and "unknown split 'holdout'" in result.output
+    result = runner.invoke(app, ["evaluate", "--agent", str(tmp_path / "missing.zip"), "--tracks", "meadow"])
+    assert result.exit_code == 2 and "missing.zip: no such checkpoint" in result.output
+    result = runner.invoke(app, ["evaluate", "--driver", "telepathy"])
+    assert result.exit_code == 2 and "unknown driver 'telepathy'" in result.output

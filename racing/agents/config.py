@@ -41,6 +41,9 @@ class AgentConfig:
     max_grad_norm: float = 0.5
     hidden_sizes: tuple[int, ...] = (64, 64)  # per layer, leaky ReLU, separate actor and critic
     log_std_init: float = -0.5
+    use_sde: bool = False  # generalised state-dependent exploration (smoother, state-dependent noise)
+    sde_sample_freq: int = 4  # steps between redraws of the gSDE noise matrix
+    normalize_reward: bool = True  # scale rewards by a running std of the return (VecNormalize)
     # what the agent senses and does: recorded in the checkpoint and used again to evaluate it
     action: str = "steer_accel"
     ray_angles: str | tuple[float, ...] = "uniform"
@@ -50,7 +53,8 @@ class AgentConfig:
     termination_penalty: float = 20.0  # reward subtracted when a training episode terminates
     episode_steps: int = 6000  # training episode step limit (5 simulated minutes at 20 Hz)
     # bookkeeping
-    eval_track: str = "meadow"  # the dev track the best checkpoint is chosen on
+    # the best checkpoint is chosen on the dev track and on procedural tracks outside the training pool
+    eval_tracks: tuple[str, ...] = ("meadow", "procedural:1000000", "procedural:1000001")
     eval_every_steps: int = 100_000
     eval_episodes: int = 3
     eval_max_laps: int = 2
@@ -69,6 +73,9 @@ class AgentConfig:
             raise ConfigError(f"hidden_sizes must be positive layer widths, not {self.hidden_sizes}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
+        pool_seeds = {f"procedural:{k}" for k in range(self.procedural_tracks)} if self.procedural else set()
+        if not self.eval_tracks or pool_seeds & set(self.eval_tracks):
+            raise ConfigError(f"eval_tracks must be non-empty and outside the training pool, not {self.eval_tracks}")
         if not self.train_tracks and not self.procedural:
             raise ConfigError("train_tracks is empty and procedural is off: nothing to train on")
 
@@ -87,7 +94,7 @@ class AgentConfig:
         if unknown:
             raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys are {sorted(known)}")
         values = dict(values)
-        for key in ("train_tracks", "hidden_sizes"):
+        for key in ("train_tracks", "hidden_sizes", "eval_tracks"):
             if key in values:
                 values[key] = tuple(values[key])
         if isinstance(values.get("ray_angles"), list):

@@ -49,7 +49,7 @@ class SonarAgent:
         act_low, act_high = space_bounds(metadata, "action_space")
         policy = ActorCriticPolicy(spaces.Box(obs_low, obs_high, dtype=np.float32),
                                    spaces.Box(act_low, act_high, dtype=np.float32),
-                                   lr_schedule=lambda _: 0.0, **policy_kwargs(config))
+                                   lr_schedule=lambda _: 0.0, use_sde=config.use_sde, **policy_kwargs(config))
         try:
             policy.load_state_dict(read_policy_state(path))
         except RuntimeError as err:

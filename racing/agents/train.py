@@ -18,7 +18,7 @@ import torch
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from tqdm import tqdm
 
 import racing
@@ -71,10 +71,13 @@ def _make_train_env(tracks: list[str], config: AgentConfig):
                            max_episode_steps=config.episode_steps)
 
 
-def make_train_vec_env(config: AgentConfig) -> DummyVecEnv:
+def make_train_vec_env(config: AgentConfig):
+    """The training envs; with ``normalize_reward`` the rewards (never the observations) are scaled."""
     envs = [partial(_make_train_env, tracks, config) for tracks in track_sources_per_env(config)]
     vec_env = DummyVecEnv([partial(_monitored, fn) for fn in envs])
     vec_env.seed(config.seed)
+    if config.normalize_reward:
+        vec_env = VecNormalize(vec_env, norm_obs=False, norm_reward=True, gamma=config.gamma)
     return vec_env
 
 
@@ -88,6 +91,7 @@ def build_model(config: AgentConfig, vec_env, tensorboard_dir: Path | None = Non
     common = dict(policy="MlpPolicy", env=vec_env, learning_rate=config.learning_rate, n_steps=config.n_steps,
                   gamma=config.gamma, gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
                   vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, policy_kwargs=policy_kwargs(config),
+                  use_sde=config.use_sde, sde_sample_freq=config.sde_sample_freq if config.use_sde else -1,
                   seed=config.seed, device="cpu", verbose=0)
     if config.algorithm == "ppo":
         return PPO(batch_size=config.batch_size, n_epochs=config.n_epochs, clip_range=config.clip_range, **common)
@@ -133,6 +137,9 @@ class TrainingMonitor(BaseCallback):
 
     def metadata(self, dev_eval: dict | None = None) -> dict:
         extra = {"wall_time_s": round(time.perf_counter() - self.started, 1)}
+        if isinstance(self.training_env, VecNormalize):
+            rms = self.training_env.ret_rms
+            extra["reward_normalization"] = {"mean": float(rms.mean), "var": float(rms.var), "count": float(rms.count)}
         if dev_eval is not None:
             extra["dev_eval"] = dev_eval
         return describe(self.model, self.config, self.env_for_metadata, extra)
@@ -144,7 +151,7 @@ class TrainingMonitor(BaseCallback):
         c = self.config
         agent = SonarAgent(self.model.policy, c.env_config())
         self.model.policy.set_training_mode(False)
-        results = evaluate(lambda: agent, [c.eval_track], c.eval_episodes, seed=10_000,
+        results = evaluate(lambda: agent, list(c.eval_tracks), c.eval_episodes, seed=10_000,
                            cap=EpisodeCap(max_laps=c.eval_max_laps), workers=1, progress=False)
         distances = [r.distance_m for r in results]
         mean_m, sim_time_s = float(np.mean(distances)), float(np.mean([r.sim_time_s for r in results]))
@@ -153,13 +160,13 @@ class TrainingMonitor(BaseCallback):
         self.logger.record("dev/mean_speed_mps", float(np.mean([r.mean_speed_mps for r in results])))
         score = (mean_m, -sim_time_s)
         improved = self.best is None or score > self.best
-        dev_eval = {"track": c.eval_track, "episodes": c.eval_episodes, "mean_m": round(mean_m, 1),
+        dev_eval = {"tracks": list(c.eval_tracks), "episodes": c.eval_episodes, "mean_m": round(mean_m, 1),
                     "min_m": round(float(np.min(distances)), 1), "mean_sim_time_s": round(sim_time_s, 1),
                     "at_step": int(self.num_timesteps)}
         if improved:
             self.best = score
             self.save("best.zip", dev_eval)
-        tqdm.write(f"step {self.num_timesteps:>9,}  dev {c.eval_track}: mean {mean_m:7.0f} m, "
+        tqdm.write(f"step {self.num_timesteps:>9,}  eval: mean {mean_m:7.0f} m, "
                    f"min {np.min(distances):7.0f} m, {sim_time_s:5.0f} s{'  (best)' if improved else ''}")
 
 
@@ -182,6 +189,10 @@ def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | N
                 raise CheckpointError(f"{resume}: trained with {name}={getattr(recorded, name)!r}, "
                                       f"but the config says {getattr(config, name)!r}")
         model = algorithm.load(resume, env=vec_env, device="cpu")
+        if isinstance(vec_env, VecNormalize) and "reward_normalization" in metadata:
+            stats = metadata["reward_normalization"]
+            vec_env.ret_rms.mean, vec_env.ret_rms.var = np.float64(stats["mean"]), np.float64(stats["var"])
+            vec_env.ret_rms.count = stats["count"]
         if not parameters_finite(model):
             raise CheckpointError(f"{resume}: the policy has NaN or infinite parameters")
         best_file = out_dir / "best.zip"
@@ -191,7 +202,7 @@ def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | N
     else:
         model = build_model(config, vec_env)
     model.set_logger(configure(str(out_dir / "logs"), ["csv", "tensorboard"]))
-    env_for_metadata = vec_env.envs[0].unwrapped
+    env_for_metadata = (vec_env.venv if isinstance(vec_env, VecNormalize) else vec_env).envs[0].unwrapped
     monitor = TrainingMonitor(config, out_dir, env_for_metadata, best_mean, best_time, started)
     remaining = config.total_steps - model.num_timesteps
     if remaining > 0:
