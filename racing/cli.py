@@ -120,8 +120,6 @@ def bench(
                        f"               {b['physics']:>8.1f} {b['rays']:>7.1f} {b['camera']:>7.1f} {b['rest']:>7.1f}")
 
 
-REPO_DIR = Path(__file__).resolve().parents[1]
-SHIPPED_AGENT = REPO_DIR / "models" / "sonar-agent" / "agent.zip"
 DRIVERS = ("sonar",)
 
 
@@ -200,7 +198,7 @@ def evaluate(
     from functools import partial
 
     from racing.agents.checkpoint import CheckpointError
-    from racing.agents.policy import SonarAgent
+    from racing.agents.policy import SHIPPED_AGENT, SonarAgent
     from racing.evaluation.report import format_table, plot_distances, summarise, write_json
     from racing.evaluation.rollout import EpisodeCap
     from racing.evaluation.rollout import evaluate as run_evaluation

@@ -14,6 +14,8 @@ from racing.agents.checkpoint import CheckpointError, read_metadata, read_policy
 from racing.agents.config import AgentConfig, ConfigError
 from racing.envs.track_env import TrackEnvConfig
 
+SHIPPED_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent" / "agent.zip"
+
 
 def policy_kwargs(config: AgentConfig) -> dict:
     """The stable-baselines3 policy layout: separate actor and critic MLPs with leaky ReLU."""

@@ -26,7 +26,7 @@ from racing.agents.checkpoint import (CheckpointError, describe, parameters_fini
                                       save_checkpoint)
 from racing.agents.config import AgentConfig, ConfigError
 from racing.agents.policy import SonarAgent, policy_kwargs
-from racing.envs.track_env import PROCEDURAL, TrackEnv
+from racing.envs.track_env import TrackEnv
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.tracks.catalog import resolve_track
 
@@ -62,8 +62,7 @@ def track_sources_per_env(config: AgentConfig) -> list[list[str]]:
         n_procedural = min(n_procedural, config.n_envs - 1)
     else:
         n_procedural = config.n_envs
-    pool = [f"{PROCEDURAL}:{seed}" for seed in range(config.procedural_tracks)]
-    return [pool] * n_procedural + [list(config.train_tracks)] * (config.n_envs - n_procedural)
+    return [config.procedural_pool()] * n_procedural + [list(config.train_tracks)] * (config.n_envs - n_procedural)
 
 
 def _make_train_env(tracks: list[str], config: AgentConfig):

@@ -26,11 +26,23 @@ ACTIONS = ("steer_accel", "steer_throttle_brake")
 PROCEDURAL = "procedural"
 
 
-@functools.lru_cache(maxsize=256)
-def procedural_track(seed: int) -> Track:
+@functools.lru_cache(maxsize=512)
+def procedural_track(seed: int, style: str = "flowing") -> Track:
     """The procedural track of ``seed`` (cached: a training pool of seeds is built once)."""
-    name = f"{PROCEDURAL}:{seed}"
-    return build_track(generate_track_spec(seed), name)
+    name = f"{PROCEDURAL}:{seed}" if style == "flowing" else f"{PROCEDURAL}:{style}:{seed}"
+    return build_track(generate_track_spec(seed, style=style), name)
+
+
+def parse_procedural(source: str) -> tuple[str, int] | None:
+    """``procedural:SEED`` or ``procedural:STYLE:SEED`` as (style, seed); None for other sources."""
+    parts = source.split(":")
+    if parts[0] != PROCEDURAL or len(parts) not in (2, 3):
+        return None
+    style = parts[1] if len(parts) == 3 else "flowing"
+    try:
+        return style, int(parts[-1])
+    except ValueError:
+        raise ValueError(f"track {source!r}: the seed after the last ':' must be an integer") from None
 
 
 @dataclass(frozen=True)
@@ -171,8 +183,13 @@ class TrackEnv(gym.Env):
         if not sources:
             raise ValueError("track: give at least one track name, file, or 'procedural'")
         for source in sources:
-            if source != PROCEDURAL and not source.startswith(PROCEDURAL + ":"):
+            if source == PROCEDURAL:
+                continue
+            procedural = parse_procedural(source)
+            if procedural is None:
                 resolve_track(source)  # fail now, with the track error, not at the first reset
+            else:
+                procedural_track(procedural[1], procedural[0])
         return sources
 
     def _pick_track(self) -> tuple[str, Track]:
@@ -180,8 +197,9 @@ class TrackEnv(gym.Env):
         if source == PROCEDURAL:
             seed = int(self.np_random.integers(2**31))
             return f"{PROCEDURAL}:{seed}", build_track(generate_track_spec(seed), f"{PROCEDURAL}:{seed}")
-        if source.startswith(PROCEDURAL + ":"):
-            return source, procedural_track(int(source.split(":", 1)[1]))
+        procedural = parse_procedural(source)
+        if procedural is not None:
+            return source, procedural_track(procedural[1], procedural[0])
         return source, resolve_track(source)
 
     def _load_world(self, key: str, track: Track) -> None:

@@ -149,6 +149,13 @@ def test_track_lists_and_procedural_tracks():
     fixed = TrackEnv(track="procedural:5")
     _, info = fixed.reset(seed=0)
     assert info["track"] == "procedural-5"
+    technical = TrackEnv(track="procedural:technical:5")
+    _, info = technical.reset(seed=0)
+    assert info["track"] == "procedural-technical-5"
+    with pytest.raises(ValueError, match="must be an integer"):
+        TrackEnv(track="procedural:technical:five")
+    for env in (env, fixed, technical):
+        env.close()
 
 
 def test_bad_arguments_fail_clearly():

@@ -54,3 +54,25 @@ def test_loader_raises_only_track_errors(points, width):
         assert str(err).startswith("fuzz: ")
     else:
         assert np.isfinite(track.length_m) and track.length_m > 0
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 10_000))
+def test_technical_tracks_are_valid_and_twistier(seed):
+    technical = build_track(generate_track_spec(seed, style="technical"), "technical")
+    assert 2000 <= technical.length_m <= 5000
+    widths = technical.width_left_m + technical.width_right_m
+    assert 10.0 <= widths.min() <= widths.max() <= 15.0
+    assert 1.0 / np.abs(technical.curvature).max() >= 1.6 * widths.min() / 2 - 1e-6
+
+
+def test_technical_style_has_tighter_turns_and_unknown_styles_are_named():
+    tightest = {style: np.median([1.0 / np.abs(build_track(generate_track_spec(s, style=style), "t").curvature).max()
+                                  for s in range(6)]) for style in ("flowing", "technical")}
+    assert tightest["technical"] < tightest["flowing"]
+    try:
+        generate_track_spec(1, style="wiggly")
+    except TrackError as err:
+        assert "unknown style 'wiggly'" in str(err)
+    else:
+        raise AssertionError("no error for an unknown style")
