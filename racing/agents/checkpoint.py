@@ -75,6 +75,7 @@ def save_checkpoint(model, path: str | Path, metadata: dict) -> Path:
             handle.write(buffer.getvalue())
         with zipfile.ZipFile(tmp, "a") as archive:
             archive.writestr(METADATA_NAME, json.dumps(metadata, indent=2))
+        os.chmod(tmp, 0o644)  # mkstemp makes files private
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -52,6 +52,7 @@ def record_video(driver: Driver, track: str, seed: int, path: str | Path, cap: E
     try:
         result = run_episode(_SonarView(driver), env, 0, seed, on_step=write_frame)
         writer.release()
+        os.chmod(tmp, 0o644)  # mkstemp makes files private
         os.replace(tmp, path)
     finally:
         env.close()
