@@ -18,6 +18,7 @@ import torch
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from tqdm import tqdm
 
@@ -65,28 +66,21 @@ def track_sources_per_env(config: AgentConfig) -> list[list[str]]:
     return [config.procedural_pool()] * n_procedural + [list(config.train_tracks)] * (config.n_envs - n_procedural)
 
 
-def _make_train_env(tracks: list[str], config: AgentConfig):
-    return racing.make_env(track=tracks, observation="sonar", config=config.env_config(),
-                           max_episode_steps=config.episode_steps)
+def _make_train_env(tracks: list[str], config: AgentConfig) -> Monitor:
+    return Monitor(racing.make_env(track=tracks, observation="sonar", config=config.env_config(),
+                                   max_episode_steps=config.episode_steps))
 
 
 def make_train_vec_env(config: AgentConfig):
     """The training envs; with ``normalize_reward`` the rewards (never the observations) are scaled."""
-    envs = [partial(_make_train_env, tracks, config) for tracks in track_sources_per_env(config)]
-    vec_env = DummyVecEnv([partial(_monitored, fn) for fn in envs])
+    vec_env = DummyVecEnv([partial(_make_train_env, tracks, config) for tracks in track_sources_per_env(config)])
     vec_env.seed(config.seed)
     if config.normalize_reward:
         vec_env = VecNormalize(vec_env, norm_obs=False, norm_reward=True, gamma=config.gamma)
     return vec_env
 
 
-def _monitored(make):
-    from stable_baselines3.common.monitor import Monitor
-
-    return Monitor(make())
-
-
-def build_model(config: AgentConfig, vec_env, tensorboard_dir: Path | None = None):
+def build_model(config: AgentConfig, vec_env):
     common = dict(policy="MlpPolicy", env=vec_env, learning_rate=config.learning_rate, n_steps=config.n_steps,
                   gamma=config.gamma, gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
                   vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, policy_kwargs=policy_kwargs(config),
