@@ -120,7 +120,8 @@ def bench(
                        f"               {b['physics']:>8.1f} {b['rays']:>7.1f} {b['camera']:>7.1f} {b['rest']:>7.1f}")
 
 
-DRIVERS = ("sonar",)
+DRIVERS = ("sonar", "pixels")
+DEFAULT_WEIGHTING = "gradient"  # the shipped CNN `--driver pixels` uses
 
 
 def parse_tracks(spec: str) -> list[str]:
@@ -178,10 +179,52 @@ def train_agent_command(
                f"last checkpoint {result.last_path}{best}")
 
 
+def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, weighting: str | None) -> dict:
+    """label → a picklable factory of the driver, for each ``--driver`` (and each pixels weighting)."""
+    from functools import partial
+
+    from racing.agents.policy import SonarAgent
+    from racing.coupling.pixel_driver import PixelDriver
+    from racing.perception.checkpoint import shipped_perception
+    from racing.perception.weighting import WEIGHTINGS
+
+    names = [d.strip() for d in drivers.split(",") if d.strip()]
+    unknown = [d for d in names if d not in DRIVERS]
+    if unknown or not names:
+        _fail(f"--driver: unknown driver {', '.join(unknown) or drivers!r}; choose from {', '.join(DRIVERS)}")
+    if perception is not None and weighting is not None:
+        _fail("--perception and --weighting both choose the CNN; give one")
+    if weighting is None:
+        weightings = [DEFAULT_WEIGHTING]
+    elif weighting == "all":
+        weightings = list(WEIGHTINGS)
+    else:
+        weightings = [w.strip() for w in weighting.split(",") if w.strip()]
+        bad = [w for w in weightings if w not in WEIGHTINGS]
+        if bad or not weightings:
+            _fail(f"--weighting: unknown weighting {', '.join(bad) or weighting!r}; choose from "
+                  f"{', '.join(WEIGHTINGS)} or all")
+    factories = {}
+    for name in dict.fromkeys(names):
+        if name == "sonar":
+            factories["sonar"] = partial(SonarAgent.load, agent_path)
+        elif perception is not None:
+            factories["pixels"] = partial(PixelDriver.load, agent_path, perception)
+        else:
+            for w in weightings:
+                factories[f"pixels:{w}"] = partial(PixelDriver.load, agent_path, shipped_perception(w))
+    return factories
+
+
 @app.command()
 def evaluate(
-    driver: str = typer.Option("sonar", "--driver", help=f"Who drives: {', '.join(DRIVERS)}."),
+    driver: str = typer.Option("sonar", "--driver",
+                               help=f"Who drives, comma-separated for side-by-side rows: {', '.join(DRIVERS)}."),
     agent: Path = typer.Option(None, "--agent", help="An agent checkpoint; the shipped agent by default."),
+    perception: Path = typer.Option(None, "--perception", help="pixels: a CNN checkpoint instead of a shipped one."),
+    weighting: str = typer.Option(None, "--weighting",
+                                  help="pixels: the shipped CNN of this loss weighting (uniform, heuristic, gradient; "
+                                       "comma-separated or all). Default: " + DEFAULT_WEIGHTING + "."),
     tracks: str = typer.Option("split:dev,split:test", "--tracks",
                                help="all, split:train|dev|test, track names or files, comma-separated."),
     episodes: int = typer.Option(5, "--episodes", min=1, help="Episodes per track (seeded start jitter)."),
@@ -191,37 +234,150 @@ def evaluate(
     workers: int = typer.Option(None, "--workers", min=1, help="Processes; the number of cores by default."),
     json_out: Path = typer.Option(None, "--json", help="Write the table and every episode as JSON."),
     plot: Path = typer.Option(None, "--plot", help="Write a PNG of the distances per track."),
-    video: Path = typer.Option(None, "--video", help="Record the first track's first episode as MP4."),
+    video: Path = typer.Option(None, "--video", help="Record the first driver's first episode on the first track."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
-    """Roll-out distance of a driver on tracks, like the paper's Table 1 (held-out tracks by default)."""
-    from functools import partial
-
+    """Roll-out distance of drivers on tracks, like the paper's Table 1 (held-out tracks by default)."""
     from racing.agents.checkpoint import CheckpointError
-    from racing.agents.policy import SHIPPED_AGENT, SonarAgent
-    from racing.evaluation.report import format_table, plot_distances, summarise, write_json
+    from racing.agents.policy import SHIPPED_AGENT
+    from racing.evaluation.report import format_table, plot_distances, side_by_side, summarise, write_json
     from racing.evaluation.rollout import EpisodeCap
     from racing.evaluation.rollout import evaluate as run_evaluation
     from racing.evaluation.video import record_video
+    from racing.perception.checkpoint import PerceptionCheckpointError
 
-    if driver not in DRIVERS:
-        _fail(f"--driver: unknown driver {driver!r}; choose one of {', '.join(DRIVERS)}")
     agent_path = agent or SHIPPED_AGENT
+    factories = _driver_factories(driver, agent_path, perception, weighting)
     try:
         sources = parse_tracks(tracks)
-        SonarAgent.load(agent_path)
-    except (TrackError, CheckpointError) as err:
+        for factory in factories.values():
+            factory()
+    except (TrackError, CheckpointError, PerceptionCheckpointError) as err:
         _fail(str(err))
     cap = EpisodeCap(max_laps=max_laps, max_sim_time_s=max_seconds)
-    results = run_evaluation(partial(SonarAgent.load, agent_path), sources, episodes, seed, cap, workers, progress)
-    rows = summarise(results, driver)
+    results = {}
+    for label, factory in factories.items():
+        if len(factories) > 1:
+            typer.echo(f"driver {label}")
+        results[label] = run_evaluation(factory, sources, episodes, seed, cap, workers, progress)
+    rows = side_by_side([row for label, found in results.items() for row in summarise(found, label)])
     typer.echo(format_table(rows, cap))
     if json_out is not None:
-        write_json(json_out, rows, results, cap, {"driver": driver, "agent": str(agent_path), "seed": seed})
+        meta = {"drivers": list(factories), "agent": str(agent_path), "seed": seed,
+                "perception": str(perception) if perception is not None else None}
+        write_json(json_out, rows, results, cap, meta)
         typer.echo(f"wrote {json_out}")
     if plot is not None:
         plot_distances(rows, plot, cap)
         typer.echo(f"wrote {plot}")
     if video is not None:
-        result = record_video(SonarAgent.load(agent_path), sources[0], seed, video, cap)
-        typer.echo(f"wrote {video}: {result.track}, {result.distance_m:.0f} m, ended by {result.end}")
+        label, factory = next(iter(factories.items()))
+        result = record_video(factory(), sources[0], seed, video, cap)
+        typer.echo(f"wrote {video}: {label} on {result.track}, {result.distance_m:.0f} m, ended by {result.end}")
+
+
+def _track_list(spec: str | None, split: str) -> tuple[str, ...]:
+    from racing.tracks.catalog import tracks_in_split
+
+    if spec is None:
+        return tuple(sorted(t.name for t in tracks_in_split(split)))
+    try:
+        return tuple(parse_tracks(spec))
+    except TrackError as err:
+        _fail(str(err))
+
+
+@app.command()
+def collect(
+    out: Path = typer.Option(Path("data/perception"), "--out", help="Dataset directory (resumed if it exists)."),
+    agent: Path = typer.Option(None, "--agent", help="The teacher; the shipped agent by default."),
+    train_frames: int = typer.Option(30_000, "--train-frames", min=0, help="Frames from the train tracks."),
+    dev_frames: int = typer.Option(3_000, "--dev-frames", min=0, help="Frames from the dev tracks."),
+    test_frames: int = typer.Option(3_000, "--test-frames", min=0, help="Frames from the test tracks."),
+    train_tracks: str = typer.Option(None, "--train-tracks", help="Train tracks (default: the train split)."),
+    dev_tracks: str = typer.Option(None, "--dev-tracks", help="Dev tracks (default: the dev split)."),
+    test_tracks: str = typer.Option(None, "--test-tracks", help="Test tracks (default: the test split)."),
+    procedural: int = typer.Option(100, "--procedural", min=0,
+                                   help="Also train frames from this many procedural tracks (half technical)."),
+    shard_rows: int = typer.Option(1_000, "--shard-rows", min=1, help="Frames per shard file."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every episode, perturbation and start pose."),
+    workers: int = typer.Option(None, "--workers", min=1, help="Processes; the number of cores by default."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Record stacked camera frames with the true sonar, masks and the agent's gradients (perturbed driving)."""
+    from functools import partial
+
+    from racing.agents.checkpoint import CheckpointError
+    from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+    from racing.perception.collect import CollectConfig
+    from racing.perception.collect import collect as run_collect
+    from racing.perception.dataset import DatasetError
+
+    agent_path = agent or SHIPPED_AGENT
+    try:
+        teacher = SonarAgent.load(agent_path)
+    except CheckpointError as err:
+        _fail(str(err))
+    config = CollectConfig(train_tracks=_track_list(train_tracks, "train"), dev_tracks=_track_list(dev_tracks, "dev"),
+                           test_tracks=_track_list(test_tracks, "test"), procedural_tracks=procedural,
+                           train_frames=train_frames, dev_frames=dev_frames, test_frames=test_frames,
+                           shard_rows=shard_rows, seed=seed)
+    info = {"path": str(agent_path), "num_timesteps": teacher.metadata.get("num_timesteps"),
+            "seed": teacher.metadata.get("seed")}
+    try:
+        manifest = run_collect(partial(SonarAgent.load, agent_path), config, out, info, workers, progress)
+    except DatasetError as err:
+        _fail(str(err))
+    counts = {split: sum(s["rows"] for s in manifest["shards"] if s["split"] == split) for split in ("train", "dev", "test")}
+    typer.echo(f"{out}: " + ", ".join(f"{n:,} {split}" for split, n in counts.items()) +
+               f" frames in {len(manifest['shards'])} shards")
+
+
+@app.command("plot-weightings")
+def plot_weightings_command(
+    data: Path = typer.Option(Path("data/perception"), "--data", help="A dataset from `racing collect`."),
+    out: Path = typer.Option(Path("weightings.png"), "--out", help="PNG to write."),
+    split: str = typer.Option("train", "--split", help="Whose gradients to draw."),
+) -> None:
+    """Draw the uniform, heuristic and gradient loss weightings over the ray angles (the paper's Fig. 4)."""
+    from racing.perception.dataset import DatasetError, load_split
+    from racing.perception.plots import plot_weightings
+
+    try:
+        dataset = load_split(data, split)
+        plot_weightings(dataset.ray_angles_deg, dataset.action_grad, out)
+    except (DatasetError, ValueError) as err:
+        _fail(str(err))
+    typer.echo(f"wrote {out}")
+
+
+@app.command("train-perception")
+def train_perception_command(
+    data: Path = typer.Option(Path("data/perception"), "--data", help="A dataset from `racing collect`."),
+    out: Path = typer.Option(None, "--out", help="Output directory (default runs/perception-WEIGHTING)."),
+    weighting: str = typer.Option("gradient", "--weighting", help="uniform, heuristic or gradient."),
+    epochs: int = typer.Option(10, "--epochs", min=1, help="Passes over the training split."),
+    batch_size: int = typer.Option(64, "--batch-size", min=1, help="Minibatch size."),
+    learning_rate: float = typer.Option(1e-3, "--lr", min=0.0, help="Peak learning rate (cosine schedule)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the initial weights, shuffling and mirroring."),
+    threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Train the SonarNet CNN (3 frames → 19 rays); keeps the best-on-dev checkpoint and draws the figures."""
+    from racing.perception.checkpoint import PerceptionCheckpointError
+    from racing.perception.dataset import DatasetError
+    from racing.perception.train import PerceptionTrainConfig, train_perception
+
+    try:
+        config = PerceptionTrainConfig(weighting=weighting, epochs=epochs, batch_size=batch_size,
+                                       learning_rate=learning_rate, seed=seed, torch_threads=threads)
+    except ValueError as err:
+        _fail(f"--weighting/--lr/--epochs: {err}")
+    out = out or Path(f"runs/perception-{weighting}")
+    try:
+        result = train_perception(data, out, config, progress, log=typer.echo)
+    except (DatasetError, PerceptionCheckpointError) as err:
+        _fail(str(err))
+    final = result.test or result.dev
+    typer.echo(f"best epoch {result.best_epoch}: {'test' if result.test else 'dev'} |error| {final['mae_m']:.2f} m, "
+               f"rmse {final['rmse_m']:.2f} m; {result.checkpoint} ({result.wall_time_s / 60:.1f} min)")

@@ -74,6 +74,19 @@ class SonarAgent:
             mean = self.action_mean(torch.as_tensor(np.asarray(observations, dtype=np.float32)))
         return torch.clamp(mean, self._low, self._high).numpy()
 
+    def action_jacobian(self, observations: np.ndarray) -> np.ndarray:
+        """∂(mean action)/∂(observation) per row, (N, A, D): rows are independent, so one
+        backward pass per action component gives every row's gradient."""
+        inputs = torch.as_tensor(np.asarray(observations, dtype=np.float32)).requires_grad_(True)
+        mean = self.action_mean(inputs)
+        rows = [torch.autograd.grad(mean[:, a].sum(), inputs, retain_graph=a + 1 < mean.shape[1])[0]
+                for a in range(mean.shape[1])]
+        return torch.stack(rows, dim=1).numpy()
+
+    def wrap_env(self, env):
+        """The raw sonar env: this agent senses the true rays."""
+        return env
+
     def reset(self) -> None:
         """Nothing to forget between episodes: the policy is memoryless."""
 

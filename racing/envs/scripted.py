@@ -31,6 +31,9 @@ class CentreLineDriver:
     env_config: TrackEnvConfig = field(default_factory=TrackEnvConfig)
     observation: str = "sonar"
 
+    def wrap_env(self, env):
+        return env
+
     def reset(self) -> None:
         """Memoryless."""
 

@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from racing.evaluation.rollout import EpisodeCap, EpisodeResult
+from racing.figures import pyplot, save_figure
 from racing.tracks.io import atomic_write_text
 
 
@@ -41,33 +42,38 @@ def summarise(results: Sequence[EpisodeResult], driver: str = "sonar") -> list[d
 
 def format_table(rows: Sequence[dict], cap: EpisodeCap) -> str:
     """A fixed-width table: roll-out distance per track and driver, with laps and end reasons."""
-    header = (f"{'track':<14} {'split':<6} {'driver':<10} {'min m':>8} {'mean m':>8} {'max m':>8} "
+    header = (f"{'track':<14} {'split':<6} {'driver':<16} {'min m':>8} {'mean m':>8} {'max m':>8} "
               f"{'laps':>5} {'full lap':>9} {'km/h':>6}  ends")
     lines = [header, "-" * len(header)]
     for r in rows:
         ends = ", ".join(f"{k} {v}" for k, v in r["ends"].items())
         full = f"{'yes' if r['full_lap'] else 'no'} {r['episodes_with_full_lap']}/{r['episodes']}"
-        lines.append(f"{r['track']:<14} {r['split']:<6} {r['driver']:<10} {r['min_m']:>8.0f} {r['mean_m']:>8.0f} "
+        lines.append(f"{r['track']:<14} {r['split']:<6} {r['driver']:<16} {r['min_m']:>8.0f} {r['mean_m']:>8.0f} "
                      f"{r['max_m']:>8.0f} {r['laps']:>5} {full:>9} {r['mean_speed_mps'] * 3.6:>6.0f}  {ends}")
     lines.append(f"episodes capped at {cap.max_laps} laps or {cap.max_sim_time_s:.0f} simulated seconds; "
                  "distance is progress along the centre line")
     return "\n".join(lines)
 
 
-def write_json(path: str | Path, rows: Sequence[dict], results: Sequence[EpisodeResult], cap: EpisodeCap,
+def side_by_side(rows: Sequence[dict]) -> list[dict]:
+    """Rows of several drivers ordered by track (first appearance), then driver: one block per track."""
+    tracks = list(dict.fromkeys(r["track"] for r in rows))
+    drivers = list(dict.fromkeys(r["driver"] for r in rows))
+    return sorted(rows, key=lambda r: (tracks.index(r["track"]), drivers.index(r["driver"])))
+
+
+def write_json(path: str | Path, rows: Sequence[dict], results: dict[str, Sequence[EpisodeResult]], cap: EpisodeCap,
                meta: dict) -> None:
+    """The table rows and every episode, per driver (``results`` maps a driver's label to its episodes)."""
     document = {**meta, "cap": asdict(cap), "tracks": list(rows),
-                "episodes": [{**asdict(r), "mean_speed_mps": round(r.mean_speed_mps, 2)} for r in results]}
+                "episodes": [{"driver": driver, **asdict(r), "mean_speed_mps": round(r.mean_speed_mps, 2)}
+                             for driver, episodes in results.items() for r in episodes]}
     atomic_write_text(Path(path), json.dumps(document, indent=2) + "\n")
 
 
 def plot_distances(rows: Sequence[dict], path: str | Path, cap: EpisodeCap) -> None:
     """Mean roll-out distance per track (bars) with the min–max range, grouped by driver."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     tracks = list(dict.fromkeys(r["track"] for r in rows))
     drivers = list(dict.fromkeys(r["driver"] for r in rows))
     width = 0.8 / len(drivers)
@@ -86,9 +92,4 @@ def plot_distances(rows: Sequence[dict], path: str | Path, cap: EpisodeCap) -> N
     if len(drivers) > 1:
         ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path)

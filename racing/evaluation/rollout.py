@@ -26,6 +26,9 @@ class Driver(Protocol):
     observation: str  # the env observation it needs: "sonar", "camera" or "both"
     env_config: TrackEnvConfig  # the env it expects (sensors, action, control rate)
 
+    def wrap_env(self, env):
+        """The env as this driver senses it: ``env`` itself, or wrapped (CNN-predicted rays)."""
+
     def reset(self) -> None:
         """Forget the last episode (frame history and the like)."""
 
@@ -60,7 +63,7 @@ def make_eval_env(driver: Driver, track: str, cap: EpisodeCap, render_mode: str 
     """The env ``driver`` was trained in, without sensor noise, capped by ``cap``."""
     config = replace(driver.env_config, max_laps=cap.max_laps, sensor_noise_std=0.0)
     env = TrackEnv(track, observation=driver.observation, render_mode=render_mode, config=config)
-    return TimeLimit(env, max_episode_steps=int(round(cap.max_sim_time_s * config.control_hz)))
+    return TimeLimit(driver.wrap_env(env), max_episode_steps=int(round(cap.max_sim_time_s * config.control_hz)))
 
 
 def run_episode(driver: Driver, env, episode: int, seed: int,

@@ -15,7 +15,8 @@ from racing.evaluation.rollout import Driver, EpisodeCap, EpisodeResult, run_epi
 
 
 class _SonarView:
-    """Passes the driver only the part of a ``both`` observation it asked for."""
+    """Passes the driver only the part of a ``both`` observation it asked for (a driver of
+    ``both`` gets what its own :meth:`Driver.wrap_env` made of it)."""
 
     def __init__(self, driver: Driver) -> None:
         self.driver = driver
@@ -33,7 +34,7 @@ def record_video(driver: Driver, track: str, seed: int, path: str | Path, cap: E
     """Drive one episode (at most ``max_seconds`` simulated) and write it to ``path`` at the control rate."""
     config = replace(driver.env_config, max_laps=cap.max_laps, sensor_noise_std=0.0)
     limit_s = min(cap.max_sim_time_s, max_seconds)
-    env = TimeLimit(TrackEnv(track, observation="both", render_mode="rgb_array", config=config),
+    env = TimeLimit(driver.wrap_env(TrackEnv(track, observation="both", render_mode="rgb_array", config=config)),
                     max_episode_steps=int(round(limit_s * config.control_hz)))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,3 +1,6 @@
+import numpy as np
+import torch
+
 from racing.agents.policy import SHIPPED_AGENT, SonarAgent
 from racing.evaluation.rollout import EpisodeCap, evaluate
 
@@ -8,3 +11,20 @@ def test_shipped_agent_laps_the_dev_track():
     result, = evaluate(lambda: agent, ["meadow"], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
                        progress=False)
     assert result.end == "lap_limit" and result.laps == 1, result
+
+
+def test_action_jacobian_matches_finite_differences():
+    agent = SonarAgent.load(SHIPPED_AGENT)
+    rng = np.random.default_rng(0)
+    observations = np.concatenate([rng.uniform(0.05, 1.0, (4, 19)), rng.uniform(0.0, 0.8, (4, 2))], axis=1)
+    jacobian = agent.action_jacobian(observations)
+    assert jacobian.shape == (4, 2, 21)
+    step = 1e-3
+    for i in (0, 9, 18):
+        plus, minus = observations.copy(), observations.copy()
+        plus[:, i] += step
+        minus[:, i] -= step
+        with torch.no_grad():
+            diff = (agent.action_mean(torch.as_tensor(plus, dtype=torch.float32))
+                    - agent.action_mean(torch.as_tensor(minus, dtype=torch.float32))).numpy() / (2 * step)
+        np.testing.assert_allclose(jacobian[:, :, i], diff, rtol=2e-2, atol=2e-3)

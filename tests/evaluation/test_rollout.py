@@ -20,6 +20,9 @@ class BrakingDriver:
     env_config: TrackEnvConfig = field(default_factory=TrackEnvConfig)
     observation: str = "sonar"
 
+    def wrap_env(self, env):
+        return env
+
     def reset(self) -> None:
         pass
 
@@ -68,7 +71,7 @@ def test_summary_table_json_and_plot(circle, tmp_path):
     assert sweep_row["split"] == "train" and not sweep_row["full_lap"] and sweep_row["ends"] == {"stuck": 1}
     table = format_table(rows, cap)
     assert "circle" in table and "Sweepfield" in table and "1 laps" in table
-    write_json(tmp_path / "eval.json", rows, results, cap, {"driver": "scripted"})
+    write_json(tmp_path / "eval.json", rows, {"scripted": results}, cap, {"driver": "scripted"})
     document = json.loads((tmp_path / "eval.json").read_text())
     for key in ("track", "split", "episodes", "min_m", "mean_m", "max_m", "laps", "full_lap"):
         assert key in document["tracks"][0]

@@ -1,0 +1,1 @@
+"""Coupling: the only code that sees both the sonar agent and the perception CNN."""

@@ -1,0 +1,89 @@
+"""Perception checkpoints: the CNN's weights as safetensors, its config and metrics in the header.
+
+safetensors holds tensors only (no pickled code), and its string metadata carries
+``racing`` → JSON: the format, the model config, the training config, the ray angles, the
+dataset it learned from, the epoch and its dev and test metrics. Writes go to a temp file
+and are renamed into place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file, safe_open
+
+import racing
+from racing.perception.model import SonarNet, SonarNetConfig
+
+FORMAT = "racing-perception"
+FORMAT_VERSION = 1
+SHIPPED_DIR = Path(__file__).resolve().parents[2] / "models"
+
+
+def shipped_perception(weighting: str) -> Path:
+    """The shipped CNN trained with ``weighting``."""
+    return SHIPPED_DIR / f"perception-{weighting}" / "perception.safetensors"
+
+
+class PerceptionCheckpointError(ValueError):
+    """A perception checkpoint that cannot be read; the message names the file and the problem."""
+
+
+def save_perception(path: str | Path, model: SonarNet, metadata: dict) -> None:
+    path = Path(path)
+    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    if not all(bool(torch.isfinite(v.float()).all()) for v in state.values()):
+        raise PerceptionCheckpointError(f"{path}: refusing to write non-finite weights")
+    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "racing_version": racing.__version__,
+              "model": model.config.to_dict(), **metadata}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file(state, tmp, metadata={"racing": json.dumps(header)})
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_perception_metadata(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise PerceptionCheckpointError(f"{path}: no such perception checkpoint")
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            header = (handle.metadata() or {}).get("racing")
+    except (SafetensorError, OSError, ValueError) as err:
+        raise PerceptionCheckpointError(f"{path}: not a readable safetensors file ({err})") from None
+    try:
+        metadata = json.loads(header) if header else None
+    except json.JSONDecodeError:
+        metadata = None
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
+        raise PerceptionCheckpointError(f"{path}: not a {FORMAT} checkpoint (no racing metadata)")
+    if metadata.get("format_version") != FORMAT_VERSION:
+        raise PerceptionCheckpointError(f"{path}: format version {metadata.get('format_version')!r}, "
+                                        f"this code reads {FORMAT_VERSION}")
+    return metadata
+
+
+def load_perception(path: str | Path) -> tuple[SonarNet, dict]:
+    """The CNN of a checkpoint, in eval mode, and its metadata."""
+    metadata = read_perception_metadata(path)
+    try:
+        model = SonarNet(SonarNetConfig.from_dict(metadata["model"]))
+    except (KeyError, TypeError, ValueError) as err:
+        raise PerceptionCheckpointError(f"{path}: unusable model config ({err})") from None
+    try:
+        model.load_state_dict(load_file(str(path)))
+    except (RuntimeError, SafetensorError) as err:
+        raise PerceptionCheckpointError(f"{path}: weights do not fit the recorded model ({err})") from None
+    model.eval()
+    return model, metadata

@@ -1,0 +1,277 @@
+"""``racing collect``: drive a teacher (the sonar agent) with perturbations and record what the camera saw.
+
+The teacher drives from the true sonar. To cover the states a CNN-fed driver will reach, not
+only the ideal line, every episode starts at a random point of the lap, off-centre and
+yawed, the applied action carries Gaussian noise, and now and then a drift pushes the
+steering to one side for a while before the teacher recovers. Every ``record_every``-th step
+is recorded, with the teacher's gradient ∂(action)/∂(sonar) at that state.
+
+Shards are independent: shard ``k`` of a split draws everything from the generator
+``(seed, split, k)``, so a resumed collection writes the same shards an uninterrupted one
+would, and shards are collected in parallel processes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Callable, Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+import racing
+from racing.envs.track_env import TrackEnv, TrackEnvConfig
+from racing.envs.wrappers import FrameStack
+from racing.sim.sensors import ray_angles
+from racing.tracks.catalog import resolve_track
+from racing.perception.dataset import (FORMAT, FORMAT_VERSION, SPLITS, DatasetError, read_manifest, read_shard,
+                                       shard_arrays_spec, write_manifest, write_shard)
+
+
+class Teacher(Protocol):
+    """What collection needs of a driver: sonar in, actions and their sonar gradient out."""
+
+    env_config: TrackEnvConfig
+
+    def actions(self, observations: np.ndarray) -> np.ndarray:
+        """Deterministic actions (N, A) for sonar observations (N, D)."""
+
+    def action_jacobian(self, observations: np.ndarray) -> np.ndarray:
+        """∂(mean action)/∂(observation), (N, A, D)."""
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    train_tracks: tuple[str, ...] = ("sweepfield",)
+    dev_tracks: tuple[str, ...] = ("meadow",)
+    test_tracks: tuple[str, ...] = ("harbour", "switchback")
+    procedural_tracks: int = 100  # also train on procedural seeds 0..n/2-1, flowing and technical
+    train_frames: int = 30_000
+    dev_frames: int = 3_000
+    test_frames: int = 3_000
+    shard_rows: int = 1_000
+    seed: int = 0
+    n_frames: int = 3
+    record_every: int = 2  # record every k-th control step (consecutive frames are near-duplicates)
+    max_episode_steps: int = 1_200  # control steps; then a new episode, elsewhere
+    start_lateral_m: float = 3.0  # start up to this far off the centre line
+    start_yaw_deg: float = 10.0  # and up to this yawed against the track axis
+    steer_noise_std: float = 0.1  # Gaussian noise on the applied steering
+    accel_noise_std: float = 0.1  # and acceleration
+    drift_probability: float = 0.01  # per control step, when not drifting already
+    drift_steps: tuple[int, int] = (10, 40)  # a drift lasts this many control steps
+    drift_steer: tuple[float, float] = (0.2, 0.6)  # and adds this much steering, to a random side
+
+    def __post_init__(self) -> None:
+        for name in ("train_frames", "dev_frames", "test_frames"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be non-negative, not {getattr(self, name)}")
+        if self.shard_rows < 1 or self.record_every < 1 or self.max_episode_steps < 1:
+            raise ValueError("shard_rows, record_every and max_episode_steps must be at least 1")
+        if self.procedural_tracks < 0:
+            raise ValueError(f"procedural_tracks must be non-negative, not {self.procedural_tracks}")
+
+    def sources(self, split: str) -> list[str]:
+        """The track sources episodes of ``split`` are drawn from."""
+        if split == "train":
+            half = self.procedural_tracks // 2
+            pool = [f"procedural:{k}" for k in range(half)]
+            pool += [f"procedural:technical:{k}" for k in range(self.procedural_tracks - half)]
+            return list(self.train_tracks) + pool
+        return list(self.dev_tracks if split == "dev" else self.test_tracks)
+
+    def frames(self, split: str) -> int:
+        return {"train": self.train_frames, "dev": self.dev_frames, "test": self.test_frames}[split]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class ShardPlan:
+    split: str
+    index: int
+    rows: int
+
+    @property
+    def file(self) -> str:
+        return f"{self.split}-{self.index:05d}.npz"
+
+
+def plan_shards(config: CollectConfig) -> list[ShardPlan]:
+    plans = []
+    for split in SPLITS:
+        total = config.frames(split)
+        for index, start in enumerate(range(0, total, config.shard_rows)):
+            plans.append(ShardPlan(split, index, min(config.shard_rows, total - start)))
+    return plans
+
+
+def _perturbed(action: np.ndarray, config: CollectConfig, rng: np.random.Generator, drift: dict) -> np.ndarray:
+    action = action.copy()
+    if drift["left"] > 0:
+        drift["left"] -= 1
+        action[0] += drift["steer"]
+    elif rng.random() < config.drift_probability:
+        drift["left"] = int(rng.integers(config.drift_steps[0], config.drift_steps[1] + 1))
+        drift["steer"] = float(rng.choice([-1.0, 1.0]) * rng.uniform(*config.drift_steer))
+    action[0] += rng.normal(0.0, config.steer_noise_std)
+    action[1:] += rng.normal(0.0, config.accel_noise_std, len(action) - 1)
+    return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+
+def collect_shard(teacher: Teacher, config: CollectConfig, plan: ShardPlan) -> tuple[dict[str, np.ndarray], list[str]]:
+    """Drive perturbed episodes until ``plan.rows`` steps are recorded; the arrays and track names."""
+    rng = np.random.default_rng([config.seed, SPLITS.index(plan.split), plan.index])
+    sources = config.sources(plan.split)
+    env_config = replace(teacher.env_config, sensor_noise_std=0.0, max_laps=None)
+    env = FrameStack(TrackEnv(sources, observation="both", config=env_config), config.n_frames)
+    n_rays = len(env.unwrapped.ray_angles_deg)
+    rows: dict[str, list] = {key: [] for key in ("frames", "segmentation", "sonar", "speed", "pose", "action",
+                                                   "teacher_action", "observation", "episode", "track")}
+    tracks: list[str] = []
+    episode = 0
+    try:
+        while len(rows["sonar"]) < plan.rows:
+            episode_seed = int(rng.integers(2**31))
+            env.reset(seed=episode_seed)  # draws the track; the second reset places the car on it
+            track = env.unwrapped.track
+            options = {"start_s_m": float(rng.uniform(0.0, track.length_m)),
+                       "start_lateral_m": float(rng.uniform(-config.start_lateral_m, config.start_lateral_m)),
+                       "start_yaw_offset_rad": math.radians(float(rng.uniform(-config.start_yaw_deg,
+                                                                              config.start_yaw_deg)))}
+            observation, info = env.reset(seed=episode_seed, options=options)
+            if track.name not in tracks:
+                tracks.append(track.name)
+            drift = {"left": 0, "steer": 0.0}
+            for step in range(config.max_episode_steps):
+                sonar = observation["sonar"]
+                clean = teacher.actions(sonar[None])[0]
+                action = _perturbed(clean, config, rng, drift)
+                if step % config.record_every == 0:
+                    rows["frames"].append(observation["camera"])
+                    rows["segmentation"].append(info["segmentation"])
+                    rows["sonar"].append(sonar[:n_rays])
+                    rows["speed"].append((info["vx_mps"], info["vy_mps"]))
+                    rows["pose"].append((info["distance_m"], info["track_pos"], info["angle_rad"], info["laps"]))
+                    rows["action"].append(action)
+                    rows["teacher_action"].append(clean)
+                    rows["observation"].append(sonar)
+                    rows["episode"].append(episode)
+                    rows["track"].append(tracks.index(track.name))
+                    if len(rows["sonar"]) == plan.rows:
+                        break
+                observation, _, terminated, truncated, info = env.step(action)
+                if terminated or truncated:
+                    break
+            episode += 1
+    finally:
+        env.close()
+    observations = np.asarray(rows.pop("observation"), dtype=np.float32)
+    spec = shard_arrays_spec(n_rays, env.action_space.shape[0], config.n_frames)
+    arrays = {key: np.asarray(value, dtype=spec[key][1]) for key, value in rows.items()}
+    arrays["action_grad"] = teacher.action_jacobian(observations)[:, :, :n_rays].astype(np.float32)
+    return arrays, tracks
+
+
+class _ShardWorker:
+    def __init__(self, make_teacher: Callable[[], Teacher], config: CollectConfig, directory: Path) -> None:
+        self.teacher = make_teacher()
+        self.config = config
+        self.directory = directory
+
+    def __call__(self, plan: ShardPlan) -> dict:
+        arrays, tracks = collect_shard(self.teacher, self.config, plan)
+        write_shard(self.directory / plan.file, arrays)
+        return {"file": plan.file, "split": plan.split, "index": plan.index, "rows": plan.rows,
+                "episodes": int(arrays["episode"].max()) + 1, "tracks": tracks,
+                "seed": [self.config.seed, SPLITS.index(plan.split), plan.index]}
+
+
+_worker: _ShardWorker | None = None
+
+
+def _init_worker(make_teacher, config, directory) -> None:
+    global _worker
+    import torch
+
+    torch.set_num_threads(1)
+    _worker = _ShardWorker(make_teacher, config, directory)
+
+
+def _run(plan: ShardPlan) -> dict:
+    return _worker(plan)
+
+
+def _shard_done(directory: Path, entry: dict, spec: dict) -> bool:
+    try:
+        read_shard(directory / entry["file"], int(entry["rows"]), spec)
+    except DatasetError:
+        return False
+    return True
+
+
+def collect(make_teacher: Callable[[], Teacher], config: CollectConfig, out_dir: str | Path,
+            teacher_info: dict, workers: int | None = None, progress: bool = True) -> dict:
+    """Collect every shard of ``config`` into ``out_dir`` (resuming one that is there); the manifest.
+
+    ``make_teacher`` builds the teacher once per process (it must pickle when ``workers`` > 1).
+    ``teacher_info`` describes it in the manifest; a resumed collection must match it and
+    ``config`` exactly.
+    """
+    directory = Path(out_dir)
+    for split in SPLITS:
+        for name in {"train": config.train_tracks, "dev": config.dev_tracks, "test": config.test_tracks}[split]:
+            actual = resolve_track(name).split
+            if actual != split:
+                raise DatasetError(f"track {name!r} is a {actual} track; it cannot be collected as {split} data")
+    teacher = make_teacher()
+    angles = [float(a) for a in ray_angles(teacher.env_config.ray_angles)]
+    n_actions = 2 if teacher.env_config.action == "steer_accel" else 3
+    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "racing_version": racing.__version__,
+              "config": config.to_dict(), "teacher": teacher_info, "ray_angles_deg": angles,
+              "n_actions": n_actions, "image_px": teacher.env_config.camera.width_px}
+    header = json.loads(json.dumps(header))  # tuples as lists, as they come back from the file
+    shards: list[dict] = []
+    if (directory / "manifest.json").exists():
+        manifest = read_manifest(directory)
+        for key, value in header.items():
+            if key != "racing_version" and manifest.get(key) != value:
+                raise DatasetError(f"{directory / 'manifest.json'}: collected with a different {key}; resume with "
+                                   "the same options, or collect into a new directory")
+        spec = shard_arrays_spec(len(angles), n_actions, config.n_frames)
+        shards = [entry for entry in manifest["shards"] if _shard_done(directory, entry, spec)]
+    done = {entry["file"] for entry in shards}
+    todo = [plan for plan in plan_shards(config) if plan.file not in done]
+    order = {plan.file: k for k, plan in enumerate(plan_shards(config))}
+
+    def record(entry: dict) -> None:
+        shards.append(entry)
+        shards.sort(key=lambda e: order.get(e["file"], len(order)))
+        write_manifest(directory, {**header, "shards": shards})
+
+    write_manifest(directory, {**header, "shards": shards})
+    total = sum(p.rows for p in plan_shards(config))
+    bar = tqdm(total=total, initial=total - sum(p.rows for p in todo), desc="frames", unit="frame",
+               disable=not progress)
+    workers = min(workers or os.cpu_count() or 1, max(len(todo), 1))
+    try:
+        if workers <= 1:
+            worker = _ShardWorker(lambda: teacher, config, directory)
+            for plan in todo:
+                record(worker(plan))
+                bar.update(plan.rows)
+        else:
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(workers, initializer=_init_worker, initargs=(make_teacher, config, directory)) as pool:
+                for entry in pool.imap_unordered(_run, todo):
+                    record(entry)
+                    bar.update(entry["rows"])
+    finally:
+        bar.close()
+    return {**header, "shards": shards}

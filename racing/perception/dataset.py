@@ -1,0 +1,171 @@
+"""The perception dataset: compressed shards of stacked frames with their sensors, and a manifest.
+
+A dataset directory holds ``manifest.json`` and one ``SPLIT-NNNNN.npz`` per shard. Every shard
+has the same arrays, one row per recorded step:
+
+=================  ==================  ====================================================
+key                shape, dtype        content
+=================  ==================  ====================================================
+``frames``         (N, 3, 64, 64) u8   the last 3 grayscale camera frames, oldest first
+``segmentation``   (N, 64, 64) u8      surface classes of the newest frame (``Surface``)
+``sonar``          (N, R) f32          true ray readings, normalised to [0, 1]
+``speed``          (N, 2) f32          longitudinal and lateral speed, m/s
+``pose``           (N, 4) f32          distance along the centre line (m), lateral position
+                                       (-1 … 1), angle to the track axis (rad), laps
+``action``         (N, A) f32          the action applied (the teacher's, perturbed)
+``teacher_action`` (N, A) f32          the teacher's own action at this state
+``action_grad``    (N, A, R) f32       the agent's ∂(mean action)/∂(sonar ray) at this state
+``episode``        (N,) i32            episode number within the shard
+``track``          (N,) i16            index into the shard's ``tracks`` list in the manifest
+=================  ==================  ====================================================
+
+The manifest records the format version, the collection config, the sensor angles, the agent,
+and per shard its file, split, seed, row count and tracks. Shards are written to a temp file
+and renamed, the manifest after each shard, so an interrupted collection resumes where it
+stopped and never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from racing.tracks.io import atomic_write_text
+
+FORMAT = "racing-perception-data"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+SPLITS = ("train", "dev", "test")
+
+
+class DatasetError(ValueError):
+    """A dataset directory, manifest or shard that cannot be used; the message names the file."""
+
+
+def shard_arrays_spec(n_rays: int, n_actions: int, n_frames: int = 3, image_px: int = 64) -> dict:
+    """key → (row shape, dtype) of every shard array."""
+    return {
+        "frames": ((n_frames, image_px, image_px), np.uint8),
+        "segmentation": ((image_px, image_px), np.uint8),
+        "sonar": ((n_rays,), np.float32),
+        "speed": ((2,), np.float32),
+        "pose": ((4,), np.float32),
+        "action": ((n_actions,), np.float32),
+        "teacher_action": ((n_actions,), np.float32),
+        "action_grad": ((n_actions, n_rays), np.float32),
+        "episode": ((), np.int32),
+        "track": ((), np.int16),
+    }
+
+
+def write_shard(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` as a compressed ``.npz`` at ``path`` atomically (temp file, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_shard(path: Path, expected_rows: int, spec: dict) -> dict[str, np.ndarray]:
+    """The arrays of one shard, checked against the manifest's row count and the array spec."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {key: archive[key] for key in archive.files}
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: shard listed in the manifest is missing") from None
+    except (zipfile.BadZipFile, EOFError, ValueError, OSError) as err:
+        raise DatasetError(f"{path}: shard is truncated or corrupt ({err})") from None
+    missing = sorted(set(spec) - set(arrays))
+    if missing:
+        raise DatasetError(f"{path}: shard lacks arrays {missing}")
+    for key, (row_shape, dtype) in spec.items():
+        array = arrays[key]
+        if array.shape != (expected_rows, *row_shape) or array.dtype != dtype:
+            raise DatasetError(f"{path}: array {key!r} is {array.dtype}{list(array.shape)}, the manifest says "
+                               f"{np.dtype(dtype)}{[expected_rows, *row_shape]}")
+    return arrays
+
+
+def read_manifest(directory: Path) -> dict:
+    path = Path(directory) / MANIFEST
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: no manifest; is {directory} a dataset from `racing collect`?") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise DatasetError(f"{path}: unreadable manifest ({err})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise DatasetError(f"{path}: not a {FORMAT} manifest")
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(f"{path}: format version {manifest.get('format_version')!r}; "
+                           f"this code reads version {FORMAT_VERSION}")
+    for key in ("ray_angles_deg", "n_actions", "shards"):
+        if key not in manifest:
+            raise DatasetError(f"{path}: manifest lacks {key!r}")
+    return manifest
+
+
+def write_manifest(directory: Path, manifest: dict) -> None:
+    atomic_write_text(Path(directory) / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+
+
+@dataclass(frozen=True)
+class PerceptionData:
+    """One split of a dataset, all in memory."""
+
+    split: str
+    frames: np.ndarray
+    segmentation: np.ndarray
+    sonar: np.ndarray
+    speed: np.ndarray
+    pose: np.ndarray
+    action: np.ndarray
+    teacher_action: np.ndarray
+    action_grad: np.ndarray
+    episode: np.ndarray
+    track: np.ndarray  # track names, one per row
+    ray_angles_deg: tuple[float, ...]
+
+    def __len__(self) -> int:
+        return len(self.sonar)
+
+
+def load_split(directory: str | Path, split: str) -> PerceptionData:
+    """Every shard of ``split`` in ``directory``, concatenated in shard order."""
+    directory = Path(directory)
+    if split not in SPLITS:
+        raise DatasetError(f"{directory}: unknown split {split!r}; splits are {', '.join(SPLITS)}")
+    manifest = read_manifest(directory)
+    angles = tuple(float(a) for a in manifest["ray_angles_deg"])
+    spec = shard_arrays_spec(len(angles), int(manifest["n_actions"]))
+    shards = [s for s in manifest["shards"] if s["split"] == split]
+    if not shards:
+        raise DatasetError(f"{directory / MANIFEST}: no {split} shards (collect them with `racing collect`)")
+    parts: dict[str, list[np.ndarray]] = {key: [] for key in spec}
+    tracks: list[np.ndarray] = []
+    episode_offset = 0
+    for shard in shards:
+        arrays = read_shard(directory / shard["file"], int(shard["rows"]), spec)
+        names = np.asarray(shard["tracks"], dtype=object)
+        if arrays["track"].size and (arrays["track"].min() < 0 or arrays["track"].max() >= len(names)):
+            raise DatasetError(f"{directory / shard['file']}: track index outside the shard's {len(names)} tracks")
+        tracks.append(names[arrays["track"]])
+        arrays["episode"] = arrays["episode"] + episode_offset  # episodes unique across shards
+        episode_offset = int(arrays["episode"].max()) + 1 if len(arrays["episode"]) else episode_offset
+        for key in spec:
+            parts[key].append(arrays[key])
+    joined = {key: np.concatenate(value) for key, value in parts.items()}
+    joined.pop("track")
+    return PerceptionData(split=split, track=np.concatenate(tracks), ray_angles_deg=angles, **joined)

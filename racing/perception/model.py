@@ -1,0 +1,90 @@
+"""SonarNet: a SegNet-like encoder–decoder from 3 stacked 64×64 frames to the sonar rays.
+
+The encoder is SegNet's: 3×3 convolutions with batch norm, then 2×2 max-pooling that keeps
+its indices. The decoder unpools with those indices (so edges land back where the encoder
+found them, without learned upsampling), convolves, and a dense head maps the 16×16 decoder
+map to one sigmoid per ray: readings are normalised ranges in [0, 1]. Leaky ReLU throughout,
+as the paper uses (and the agent it feeds).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class SonarNetConfig:
+    n_frames: int = 3  # stacked grayscale frames in
+    image_px: int = 64  # frames are image_px × image_px
+    n_rays: int = 19  # sigmoid outputs
+    encoder_channels: tuple[int, ...] = (16, 32, 64, 128)  # one pooling stage each: 64 → 4 px
+    bottleneck_channels: int = 256  # at the coarsest scale
+    decoder_stages: int = 2  # unpool back up this many stages (4 → 16 px)
+    head_channels: int = 8  # 1×1 convolution before the dense head
+    leaky_slope: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.image_px % (2 ** len(self.encoder_channels)):
+            raise ValueError(f"image_px {self.image_px} must be divisible by 2**{len(self.encoder_channels)}")
+        if not 1 <= self.decoder_stages <= len(self.encoder_channels):
+            raise ValueError(f"decoder_stages must be 1..{len(self.encoder_channels)}, not {self.decoder_stages}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "SonarNetConfig":
+        values = dict(values)
+        values["encoder_channels"] = tuple(values["encoder_channels"])
+        return cls(**values)
+
+
+def _conv(c_in: int, c_out: int, slope: float, kernel: int = 3) -> list[nn.Module]:
+    return [nn.Conv2d(c_in, c_out, kernel, padding=kernel // 2, bias=False), nn.BatchNorm2d(c_out),
+            nn.LeakyReLU(slope)]
+
+
+class SonarNet(nn.Module):
+    """Frames (N, 3, 64, 64), uint8 or float in [0, 255], to rays (N, 19) in [0, 1]."""
+
+    def __init__(self, config: SonarNetConfig = SonarNetConfig()) -> None:
+        super().__init__()
+        self.config = config
+        c, slope = config, config.leaky_slope
+        widths = (c.n_frames, *c.encoder_channels)
+        self.encoder = nn.ModuleList()
+        for stage, (c_in, c_out) in enumerate(zip(widths[:-1], widths[1:])):
+            layers = _conv(c_in, c_out, slope)
+            if stage >= 2:  # two convolutions where the maps are small and cheap
+                layers += _conv(c_out, c_out, slope)
+            self.encoder.append(nn.Sequential(*layers))
+        self.pool = nn.MaxPool2d(2, return_indices=True)
+        self.unpool = nn.MaxUnpool2d(2)
+        self.bottleneck = nn.Sequential(*_conv(widths[-1], c.bottleneck_channels, slope),
+                                        *_conv(c.bottleneck_channels, widths[-1], slope))
+        self.decoder = nn.ModuleList()
+        for stage in range(c.decoder_stages):
+            c_in = widths[-1 - stage]
+            self.decoder.append(nn.Sequential(*_conv(c_in, widths[-2 - stage] if stage + 1 < len(widths) - 1 else c_in, slope)))
+        decoder_out = widths[-1 - c.decoder_stages] if c.decoder_stages < len(widths) - 1 else widths[1]
+        side = c.image_px // 2 ** (len(c.encoder_channels) - c.decoder_stages)
+        self.head = nn.Sequential(*_conv(decoder_out, c.head_channels, slope, kernel=1), nn.Flatten(),
+                                  nn.Linear(c.head_channels * side * side, c.n_rays))
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        x = frames.float() * (1.0 / 255.0)
+        indices = []
+        for block in self.encoder:
+            x, index = self.pool(block(x))
+            indices.append(index)
+        x = self.bottleneck(x)
+        for block, index in zip(self.decoder, reversed(indices)):
+            x = block(self.unpool(x, index))
+        return torch.sigmoid(self.head(x))
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,71 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+from dataclasses import replace
+
+from racing.perception.dataset import DatasetError, load_split, read_manifest
+from tests.perception.conftest import TINY, collect_tiny
+
+
+def test_manifest_and_arrays(tiny_dataset):
+    manifest = read_manifest(tiny_dataset)
+    assert [s["file"] for s in manifest["shards"]] == ["train-00000.npz", "train-00001.npz", "dev-00000.npz",
+                                                        "test-00000.npz"]
+    assert len(manifest["ray_angles_deg"]) == 19 and manifest["n_actions"] == 2
+    train = load_split(tiny_dataset, "train")
+    assert len(train) == 96
+    assert train.frames.shape == (96, 3, 64, 64) and train.frames.dtype == np.uint8
+    assert train.segmentation.shape == (96, 64, 64)
+    assert train.sonar.shape == (96, 19) and 0.0 <= train.sonar.min() and train.sonar.max() <= 1.0
+    assert train.action_grad.shape == (96, 2, 19) and np.abs(train.action_grad).sum() > 0
+    assert set(train.track) <= {"Sweepfield", "procedural-0", "procedural-technical-0"}
+    assert set(load_split(tiny_dataset, "test").track) == {"Harbour"}
+    # frames are a moving stack, not one frame three times
+    assert any(not np.array_equal(f[0], f[2]) for f in train.frames)
+
+
+def test_perturbations_leave_the_ideal_line(tiny_dataset):
+    train = load_split(tiny_dataset, "train")
+    assert np.abs(train.action - train.teacher_action).max() > 0.1
+    assert np.abs(train.pose[:, 1]).max() > 0.2  # off-centre states, as start poses and drifts give
+
+
+def test_same_seed_same_shards_and_resume_rewrites_a_lost_shard(tiny_dataset, tmp_path):
+    directory = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, directory)
+    (directory / "train-00001.npz").unlink()
+    collect_tiny(directory)
+    for name in ("train-00000.npz", "train-00001.npz"):
+        with np.load(tiny_dataset / name) as a, np.load(directory / name) as b:
+            for key in a.files:
+                np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_resume_with_other_options_is_refused(tiny_dataset, tmp_path):
+    directory = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, directory)
+    with pytest.raises(DatasetError, match="different config"):
+        collect_tiny(directory, replace(TINY, seed=1))
+
+
+def test_truncated_and_mismatched_shards_are_named(tiny_dataset, tmp_path):
+    directory = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, directory)
+    shard = directory / "dev-00000.npz"
+    shard.write_bytes(shard.read_bytes()[:1000])
+    with pytest.raises(DatasetError, match="dev-00000.npz: shard is truncated or corrupt"):
+        load_split(directory, "dev")
+    manifest = json.loads((directory / "manifest.json").read_text())
+    manifest["shards"][0]["rows"] = 50
+    (directory / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match=r"train-00000.npz: array 'frames' is uint8\[48, 3, 64, 64\], the manifest says uint8\[50"):
+        load_split(directory, "train")
+    with pytest.raises(DatasetError, match="no manifest"):
+        load_split(tmp_path, "train")
+
+
+def test_held_out_tracks_cannot_be_training_data(tmp_path):
+    with pytest.raises(DatasetError, match="'meadow' is a dev track"):
+        collect_tiny(tmp_path, replace(TINY, train_tracks=("meadow",)))

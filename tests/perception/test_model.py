@@ -1,0 +1,34 @@
+import numpy as np
+import torch
+
+from racing.perception.model import SonarNet, SonarNetConfig, count_parameters
+
+
+def test_shape_range_and_size():
+    torch.manual_seed(0)
+    model = SonarNet().eval()
+    assert 500_000 <= count_parameters(model) <= 2_000_000
+    frames = torch.randint(0, 256, (5, 3, 64, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        rays = model(frames)
+    assert rays.shape == (5, 19)
+    assert float(rays.min()) > 0.0 and float(rays.max()) < 1.0
+    # batched inference equals one frame at a time
+    with torch.no_grad():
+        single = torch.cat([model(frames[k:k + 1]) for k in range(5)])
+    np.testing.assert_allclose(rays.numpy(), single.numpy(), atol=1e-5)
+
+
+def test_unpooling_reuses_the_encoders_indices():
+    model = SonarNet(SonarNetConfig()).eval()
+    seen = []
+    model.unpool.register_forward_hook(lambda module, args, out: seen.append((args[1].shape, out.shape)))
+    with torch.no_grad():
+        model(torch.zeros(1, 3, 64, 64))
+    assert [tuple(out[-2:]) for _, out in seen] == [(8, 8), (16, 16)]
+
+
+def test_leaky_relu_everywhere():
+    model = SonarNet()
+    activations = {type(m).__name__ for m in model.modules() if "ReLU" in type(m).__name__}
+    assert activations == {"LeakyReLU"}

@@ -1,0 +1,67 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from racing.perception.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
+from racing.perception.dataset import load_split
+from racing.perception.model import SonarNetConfig
+from racing.perception.train import PerceptionTrainConfig, predict, train_perception
+
+SMALL = SonarNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64)
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("perception")
+    config = PerceptionTrainConfig(weighting="gradient", epochs=2, batch_size=32, model=SMALL, torch_threads=1)
+    return train_perception(tiny_dataset, out, config, progress=False, log=lambda line: None), out
+
+
+def test_training_writes_the_best_checkpoint_figures_and_metrics(trained, tiny_dataset):
+    result, out = trained
+    for name in ("perception.safetensors", "history.json", "metrics.json", "loss_curves.png", "sample.png",
+                 "ray_error.png"):
+        assert (out / name).stat().st_size > 0, name
+    history = json.loads((out / "history.json").read_text())
+    assert [h["epoch"] for h in history] == [1, 2]
+    assert result.best_epoch == min(history, key=lambda h: h["dev_loss"])["epoch"]
+    metadata = read_perception_metadata(result.checkpoint)
+    assert metadata["weighting"] == "gradient" and metadata["model"]["encoder_channels"] == [8, 16, 32, 64]
+    assert len(metadata["test"]["per_ray_mae_m"]) == 19
+    # the checkpoint reproduces the reported test error
+    model, _ = load_perception(result.checkpoint)
+    test = load_split(tiny_dataset, "test")
+    mae_m = np.abs(predict(model, test.frames) - test.sonar).mean() * 200.0
+    assert mae_m == pytest.approx(result.test["mae_m"], rel=1e-4)
+
+
+def test_same_seed_same_weights(trained, tiny_dataset, tmp_path):
+    result, _ = trained
+    config = PerceptionTrainConfig(weighting="gradient", epochs=2, batch_size=32, model=SMALL, torch_threads=1)
+    again = train_perception(tiny_dataset, tmp_path, config, progress=False, log=lambda line: None)
+    a, _ = load_perception(result.checkpoint)
+    b, _ = load_perception(again.checkpoint)
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(x, y), name
+
+
+def test_bad_checkpoints_are_named(tmp_path, trained):
+    missing = tmp_path / "none.safetensors"
+    with pytest.raises(PerceptionCheckpointError, match="no such perception checkpoint"):
+        load_perception(missing)
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"not a safetensors file at all")
+    with pytest.raises(PerceptionCheckpointError, match="garbage.safetensors: not a readable safetensors"):
+        load_perception(garbage)
+    foreign = tmp_path / "foreign.safetensors"
+    save_file({"w": torch.zeros(2)}, str(foreign))
+    with pytest.raises(PerceptionCheckpointError, match="no racing metadata"):
+        load_perception(foreign)
+
+
+def test_unknown_weighting_is_refused():
+    with pytest.raises(ValueError, match="weighting must be one of uniform, heuristic, gradient"):
+        PerceptionTrainConfig(weighting="cubic")
