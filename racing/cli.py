@@ -191,7 +191,8 @@ def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, w
     names = [d.strip() for d in drivers.split(",") if d.strip()]
     unknown = [d for d in names if d not in DRIVERS]
     if unknown or not names:
-        _fail(f"--driver: unknown driver {', '.join(unknown) or drivers!r}; choose from {', '.join(DRIVERS)}")
+        _fail(f"--driver: unknown driver {', '.join(map(repr, unknown)) or repr(drivers)}; "
+              f"choose from {', '.join(DRIVERS)}")
     if perception is not None and weighting is not None:
         _fail("--perception and --weighting both choose the CNN; give one")
     if weighting is None:
@@ -202,7 +203,7 @@ def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, w
         weightings = [w.strip() for w in weighting.split(",") if w.strip()]
         bad = [w for w in weightings if w not in WEIGHTINGS]
         if bad or not weightings:
-            _fail(f"--weighting: unknown weighting {', '.join(bad) or weighting!r}; choose from "
+            _fail(f"--weighting: unknown weighting {', '.join(map(repr, bad)) or repr(weighting)}; choose from "
                   f"{', '.join(WEIGHTINGS)} or all")
     factories = {}
     for name in dict.fromkeys(names):
@@ -381,3 +382,48 @@ def train_perception_command(
     final = result.test or result.dev
     typer.echo(f"best epoch {result.best_epoch}: {'test' if result.test else 'dev'} |error| {final['mae_m']:.2f} m, "
                f"rmse {final['rmse_m']:.2f} m; {result.checkpoint} ({result.wall_time_s / 60:.1f} min)")
+
+
+@app.command("bench-pixels")
+def bench_pixels(
+    perception: Path = typer.Option(None, "--perception", help="A CNN checkpoint; the shipped default by default."),
+    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint; the shipped agent by default."),
+    steps: int = typer.Option(3_000, "--steps", min=100, help="Pixel-pipeline env steps (resets included)."),
+    repeats: int = typer.Option(50, "--repeats", min=3, help="Timed forward passes per batch size (median)."),
+    track: str = typer.Option("meadow", "--track", help="Track to drive."),
+) -> None:
+    """CNN inference ms per frame (batch 1 and 64), peak memory, and the pixel pipeline's env steps/s, on one core."""
+    import datetime
+    import platform
+
+    import torch
+
+    from racing.agents.checkpoint import CheckpointError
+    from racing.agents.policy import SHIPPED_AGENT
+    from racing.bench import pinned_to_one_core
+    from racing.coupling.bench import bench_inference, bench_pipeline, peak_rss_mb
+    from racing.coupling.pixel_driver import PixelDriver
+    from racing.perception.checkpoint import PerceptionCheckpointError, shipped_perception
+
+    before_mb = peak_rss_mb()
+    perception = perception or shipped_perception(DEFAULT_WEIGHTING)
+    try:
+        driver = PixelDriver.load(agent or SHIPPED_AGENT, perception)
+        resolve_track(track)
+    except (CheckpointError, PerceptionCheckpointError, TrackError) as err:
+        _fail(str(err))
+    torch.set_num_threads(1)
+    with pinned_to_one_core() as core:
+        typer.echo(f"racing bench-pixels, {datetime.date.today()}, {platform.machine()}, python "
+                   f"{platform.python_version()}, torch {torch.__version__}, 1 thread pinned to core {core}")
+        typer.echo(f"CNN {perception}")
+        typer.echo(f"{'batch':>6} {'ms/batch':>9} {'ms/frame':>9} {'peak RSS MB':>12}")
+        for batch in (1, 64):
+            r = bench_inference(driver, batch, repeats)
+            typer.echo(f"{r.batch:>6} {r.ms_per_batch:>9.2f} {r.ms_per_frame:>9.3f} {r.peak_rss_mb:>12.0f}")
+        typer.echo(f"(peak RSS before loading the models: {before_mb:.0f} MB)")
+        p = bench_pipeline(driver, track, steps)
+        ms = p.per_step_ms
+        typer.echo(f"pixel pipeline on {track}: {p.steps_per_s:.0f} env steps/s ({p.real_time_factor:.1f}x real time), "
+                   f"{p.steps} steps, {p.resets} resets; per step ms: camera {ms['camera']:.2f}, "
+                   f"cnn {ms['cnn']:.2f}, agent {ms['agent']:.2f}, rest {ms['rest']:.2f}")

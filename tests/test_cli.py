@@ -96,3 +96,43 @@ def test_evaluate_names_bad_inputs(tmp_path):
     assert result.exit_code == 2 and "missing.zip: no such checkpoint" in result.output
     result = runner.invoke(app, ["evaluate", "--driver", "telepathy"])
     assert result.exit_code == 2 and "unknown driver 'telepathy'" in result.output
+
+
+def test_collect_train_perception_and_evaluate_from_pixels(tmp_path):
+    data = tmp_path / "data"
+    result = runner.invoke(app, ["collect", "--out", str(data), "--train-frames", "40", "--dev-frames", "20",
+                                 "--test-frames", "20", "--shard-rows", "20", "--procedural", "0",
+                                 "--test-tracks", "harbour", "--workers", "1", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "40 train, 20 dev, 20 test frames in 4 shards" in result.output
+    result = runner.invoke(app, ["plot-weightings", "--data", str(data), "--out", str(tmp_path / "w.png")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "w.png").read_bytes()[:4] == b"\x89PNG"
+    out = tmp_path / "cnn"
+    result = runner.invoke(app, ["train-perception", "--data", str(data), "--out", str(out), "--weighting", "heuristic",
+                                 "--epochs", "1", "--threads", "1", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "best epoch 1: test |error|" in result.output
+    result = runner.invoke(app, ["evaluate", "--driver", "sonar,pixels", "--perception",
+                                 str(out / "perception.safetensors"), "--tracks", "meadow", "--episodes", "1",
+                                 "--max-seconds", "5", "--workers", "1", "--no-progress",
+                                 "--json", str(tmp_path / "e.json")])
+    assert result.exit_code == 0, result.output
+    rows = json.loads((tmp_path / "e.json").read_text())["tracks"]
+    assert [(r["track"], r["driver"]) for r in rows] == [("Meadow", "sonar"), ("Meadow", "pixels")]
+
+
+def test_perception_commands_name_bad_inputs(tmp_path):
+    result = runner.invoke(app, ["collect", "--out", str(tmp_path / "d"), "--train-tracks", "meadow"])
+    assert result.exit_code == 2 and "'meadow' is a dev track" in result.output
+    result = runner.invoke(app, ["train-perception", "--data", str(tmp_path)])
+    assert result.exit_code == 2 and "no manifest" in result.output
+    result = runner.invoke(app, ["train-perception", "--data", str(tmp_path), "--weighting", "cubic"])
+    assert result.exit_code == 2 and "weighting must be one of" in result.output
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x00" * 10)
+    result = runner.invoke(app, ["evaluate", "--driver", "pixels", "--perception", str(bad), "--tracks", "meadow"])
+    assert result.exit_code == 2 and "bad.safetensors: not a readable safetensors file" in result.output
+    result = runner.invoke(app, ["evaluate", "--driver", "pixels", "--weighting", "cubic"])
+    assert result.exit_code == 2 and "unknown weighting 'cubic'" in result.output
+    assert "Traceback" not in result.output

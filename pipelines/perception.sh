@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Recipe of models/perception-{uniform,heuristic,gradient}: collect the paper's 30k/3k/3k frames
+# with the shipped sonar agent as teacher, train one CNN per loss weighting, ship each with its
+# figures, and evaluate the pixel pipeline side by side with the true sonar on every track.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+racing collect --out data/perception --seed 0
+racing plot-weightings --data data/perception --out models/perception-gradient/weightings.png
+for weighting in uniform heuristic gradient; do
+    racing train-perception --data data/perception --weighting "$weighting" --epochs 8 --seed 0 --threads 1 \
+        --out "runs/perception-$weighting"
+    mkdir -p "models/perception-$weighting"
+    cp runs/perception-"$weighting"/{perception.safetensors,metrics.json,history.json,loss_curves.png,sample.png,ray_error.png} \
+        "models/perception-$weighting/"
+done
+racing evaluate --driver sonar,pixels --weighting all --tracks all --episodes 5 --seed 0 \
+    --json models/perception-gradient/eval.json --plot models/perception-gradient/eval.png
