@@ -120,8 +120,7 @@ def bench(
                        f"               {b['physics']:>8.1f} {b['rays']:>7.1f} {b['camera']:>7.1f} {b['rest']:>7.1f}")
 
 
-DRIVERS = ("sonar", "pixels")
-DEFAULT_WEIGHTING = "gradient"  # the shipped CNN `--driver pixels` uses
+DRIVERS = ("sonar", "pixels", "coupled")
 
 
 def parse_tracks(spec: str) -> list[str]:
@@ -185,7 +184,8 @@ def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, w
 
     from racing.agents.policy import SonarAgent
     from racing.coupling.pixel_driver import PixelDriver
-    from racing.perception.checkpoint import shipped_perception
+    from racing.coupling.coupled import SHIPPED_COUPLED
+    from racing.perception.checkpoint import DEFAULT_WEIGHTING, shipped_perception
     from racing.perception.weighting import WEIGHTINGS
 
     names = [d.strip() for d in drivers.split(",") if d.strip()]
@@ -209,6 +209,9 @@ def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, w
     for name in dict.fromkeys(names):
         if name == "sonar":
             factories["sonar"] = partial(SonarAgent.load, agent_path)
+        elif name == "coupled":
+            factories["coupled"] = partial(PixelDriver.load, SHIPPED_COUPLED / "agent.zip",
+                                           SHIPPED_COUPLED / "perception.safetensors")
         elif perception is not None:
             factories["pixels"] = partial(PixelDriver.load, agent_path, perception)
         else:
@@ -225,7 +228,7 @@ def evaluate(
     perception: Path = typer.Option(None, "--perception", help="pixels: a CNN checkpoint instead of a shipped one."),
     weighting: str = typer.Option(None, "--weighting",
                                   help="pixels: the shipped CNN of this loss weighting (uniform, heuristic, gradient; "
-                                       "comma-separated or all). Default: " + DEFAULT_WEIGHTING + "."),
+                                       "comma-separated or all). Default: the shipped default CNN."),
     tracks: str = typer.Option("split:dev,split:test", "--tracks",
                                help="all, split:train|dev|test, track names or files, comma-separated."),
     episodes: int = typer.Option(5, "--episodes", min=1, help="Episodes per track (seeded start jitter)."),
@@ -403,7 +406,7 @@ def bench_pixels(
     from racing.bench import pinned_to_one_core
     from racing.coupling.bench import bench_inference, bench_pipeline, peak_rss_mb
     from racing.coupling.pixel_driver import PixelDriver
-    from racing.perception.checkpoint import PerceptionCheckpointError, shipped_perception
+    from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
 
     before_mb = peak_rss_mb()
     perception = perception or shipped_perception(DEFAULT_WEIGHTING)
@@ -427,3 +430,46 @@ def bench_pixels(
         typer.echo(f"pixel pipeline on {track}: {p.steps_per_s:.0f} env steps/s ({p.real_time_factor:.1f}x real time), "
                    f"{p.steps} steps, {p.resets} resets; per step ms: camera {ms['camera']:.2f}, "
                    f"cnn {ms['cnn']:.2f}, agent {ms['agent']:.2f}, rest {ms['rest']:.2f}")
+
+
+@app.command("train-coupled")
+def train_coupled_command(
+    agent: Path = typer.Option(None, "--agent", help="Start agent; the shipped agent by default."),
+    perception: Path = typer.Option(None, "--perception", help="Start CNN; the shipped default CNN by default."),
+    out: Path = typer.Option(Path("runs/coupled"), "--out", help="Output directory (best pair at the top, last/)."),
+    iterations: int = typer.Option(10, "--iterations", min=1, help="Rollout-and-update iterations."),
+    n_envs: int = typer.Option(8, "--envs", min=1, help="Rollout envs (the agent's training tracks)."),
+    rollout_steps: int = typer.Option(256, "--rollout-steps", min=1, help="Steps per env and iteration."),
+    epochs: int = typer.Option(2, "--epochs", min=1, help="Passes over each rollout."),
+    batch_size: int = typer.Option(256, "--batch-size", min=1, help="Minibatch size."),
+    agent_lr: float = typer.Option(3e-5, "--agent-lr", min=0.0, help="The agent's learning rate."),
+    perception_lr: float = typer.Option(1e-5, "--perception-lr", min=0.0, help="The CNN's learning rate."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the rollouts and minibatches."),
+    threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Retrain agent and CNN together from pixels: the CNN learns from the agent's dL/dŷ (paper §3.4)."""
+    from dataclasses import replace as dc_replace
+
+    import torch
+
+    from racing.agents.checkpoint import CheckpointError
+    from racing.agents.learner import AgentUpdateConfig
+    from racing.agents.policy import SHIPPED_AGENT
+    from racing.coupling.coupled import CoupledConfig, train_coupled
+    from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
+    from racing.perception.learner import PerceptionUpdateConfig
+
+    torch.set_num_threads(threads)
+    config = CoupledConfig(iterations=iterations, n_envs=n_envs, rollout_steps=rollout_steps, n_epochs=epochs,
+                           batch_size=batch_size, seed=seed,
+                           agent=dc_replace(AgentUpdateConfig(), learning_rate=agent_lr),
+                           perception=dc_replace(PerceptionUpdateConfig(), learning_rate=perception_lr))
+    try:
+        result = train_coupled(agent or SHIPPED_AGENT, perception or shipped_perception(DEFAULT_WEIGHTING), out,
+                               config, progress, log=typer.echo)
+    except (CheckpointError, PerceptionCheckpointError) as err:
+        _fail(str(err))
+    best = result.history[result.best_iteration]
+    typer.echo(f"best iteration {result.best_iteration} (eval mean {best['eval_mean_m']:.0f} m): {result.agent_path}, "
+               f"{result.perception_path} ({result.wall_time_s / 60:.1f} min)")

@@ -41,6 +41,9 @@ from racing.perception.learner import PerceptionLearner, PerceptionUpdateConfig
 from racing.tracks.io import atomic_write_text
 
 
+SHIPPED_COUPLED = Path(__file__).resolve().parents[2] / "models" / "coupled"  # agent.zip + perception.safetensors
+
+
 @dataclass(frozen=True)
 class CoupledConfig:
     iterations: int = 10

@@ -23,9 +23,10 @@ from racing.perception.model import SonarNet, SonarNetConfig
 FORMAT = "racing-perception"
 FORMAT_VERSION = 1
 SHIPPED_DIR = Path(__file__).resolve().parents[2] / "models"
+DEFAULT_WEIGHTING = "gradient"  # the shipped CNN the pixel pipeline uses unless told otherwise
 
 
-def shipped_perception(weighting: str) -> Path:
+def shipped_perception(weighting: str = DEFAULT_WEIGHTING) -> Path:
     """The shipped CNN trained with ``weighting``."""
     return SHIPPED_DIR / f"perception-{weighting}" / "perception.safetensors"
 

@@ -1,0 +1,33 @@
+"""The shipped CNN and the pixel pipeline it feeds: error bound on fresh test frames, distance on dev."""
+
+from functools import partial
+
+import numpy as np
+
+from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.coupling.pixel_driver import PixelDriver
+from racing.evaluation.rollout import EpisodeCap, evaluate
+from racing.perception.checkpoint import load_perception, shipped_perception
+from racing.perception.collect import CollectConfig, collect
+from racing.perception.dataset import load_split
+from racing.perception.train import predict
+
+TEST_ERROR_BOUND_M = 6.0  # mean |error| over rays on the test tracks; the shipped CNN measures about half
+
+
+def test_shipped_cnn_test_error_is_under_the_bound(tmp_path):
+    config = CollectConfig(train_frames=0, dev_frames=0, test_frames=240, shard_rows=240, seed=2026,
+                           test_tracks=("harbour", "switchback", "spa"), max_episode_steps=240)
+    collect(partial(SonarAgent.load, SHIPPED_AGENT), config, tmp_path, {"path": "shipped"}, workers=1, progress=False)
+    test = load_split(tmp_path, "test")
+    model, metadata = load_perception(shipped_perception())
+    mae_m = float(np.abs(predict(model, test.frames) - test.sonar).mean() * 200.0)
+    assert mae_m < TEST_ERROR_BOUND_M, mae_m
+    assert metadata["test"]["mae_m"] < TEST_ERROR_BOUND_M
+
+
+def test_pixel_pipeline_drives_a_lap_of_the_dev_track():
+    driver = PixelDriver.load(SHIPPED_AGENT, shipped_perception())
+    result, = evaluate(lambda: driver, ["meadow"], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
+                       progress=False)
+    assert result.distance_m >= 3000.0, result
