@@ -392,7 +392,7 @@ def bench_pixels(
     perception: Path = typer.Option(None, "--perception", help="A CNN checkpoint; the shipped default by default."),
     agent: Path = typer.Option(None, "--agent", help="An agent checkpoint; the shipped agent by default."),
     steps: int = typer.Option(3_000, "--steps", min=100, help="Pixel-pipeline env steps (resets included)."),
-    repeats: int = typer.Option(50, "--repeats", min=3, help="Timed forward passes per batch size (median)."),
+    repeats: int = typer.Option(200, "--repeats", min=3, help="Timed forward passes per batch size (median)."),
     track: str = typer.Option("meadow", "--track", help="Track to drive."),
 ) -> None:
     """CNN inference ms per frame (batch 1 and 64), peak memory, and the pixel pipeline's env steps/s, on one core."""

@@ -33,7 +33,8 @@ def bench_inference(driver: PixelDriver, batch: int, repeats: int, seed: int = 0
     model = driver.model.eval()
     times = []
     with torch.no_grad():
-        model(frames)
+        for _ in range(10):  # warm up: allocator and kernels
+            model(frames)
         for _ in range(repeats):
             start = time.perf_counter()
             model(frames)
