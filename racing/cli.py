@@ -124,7 +124,7 @@ DRIVERS = ("sonar", "pixels", "coupled")
 
 
 def parse_tracks(spec: str) -> list[str]:
-    """``all``, ``split:NAME``, shipped names or track files, comma-separated; in the order given."""
+    """``all``, ``split:NAME``, shipped names, track files or ``procedural[:STYLE]:SEED``, comma-separated."""
     from racing.tracks.catalog import tracks_in_split
 
     sources: list[str] = []
@@ -138,6 +138,17 @@ def parse_tracks(spec: str) -> list[str]:
             if split not in SPLITS:
                 raise TrackError(item, f"unknown split {split!r}; splits are {', '.join(SPLITS)}")
             sources += sorted(t.name for t in tracks_in_split(split))
+        elif item.startswith("procedural:"):
+            from racing.envs.track_env import parse_procedural, procedural_track
+
+            try:
+                parsed = parse_procedural(item)
+                if parsed is None:
+                    raise ValueError("write procedural:SEED or procedural:STYLE:SEED")
+                procedural_track(parsed[1], parsed[0])
+            except ValueError as err:
+                raise TrackError(item, f"not a procedural track ({err})") from None
+            sources.append(item)
         else:
             resolve_track(item)
             sources.append(item)
@@ -444,6 +455,10 @@ def train_coupled_command(
     batch_size: int = typer.Option(256, "--batch-size", min=1, help="Minibatch size."),
     agent_lr: float = typer.Option(3e-5, "--agent-lr", min=0.0, help="The agent's learning rate."),
     perception_lr: float = typer.Option(1e-5, "--perception-lr", min=0.0, help="The CNN's learning rate."),
+    eval_tracks: str = typer.Option("sweepfield,procedural:1000000,procedural:technical:1000000", "--eval-tracks",
+                                    help="Tracks the pair is scored on after every iteration (not dev or test)."),
+    eval_seconds: float = typer.Option(1200.0, "--eval-seconds", min=1.0,
+                                       help="Cap of each scoring episode in simulated seconds (and 1 lap)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the rollouts and minibatches."),
     threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
@@ -461,8 +476,16 @@ def train_coupled_command(
     from racing.perception.learner import PerceptionUpdateConfig
 
     torch.set_num_threads(threads)
+    try:
+        scored_on = tuple(parse_tracks(eval_tracks))
+        for source in scored_on:
+            if not source.startswith("procedural") and resolve_track(source).split != "train":
+                _fail(f"--eval-tracks: {source!r} is a {resolve_track(source).split} track; score the pair on "
+                      "train or procedural tracks, and keep dev and test held out")
+    except (TrackError, ValueError) as err:
+        _fail(str(err))
     config = CoupledConfig(iterations=iterations, n_envs=n_envs, rollout_steps=rollout_steps, n_epochs=epochs,
-                           batch_size=batch_size, seed=seed,
+                           batch_size=batch_size, seed=seed, eval_tracks=scored_on, eval_max_sim_time_s=eval_seconds,
                            agent=dc_replace(AgentUpdateConfig(), learning_rate=agent_lr),
                            perception=dc_replace(PerceptionUpdateConfig(), learning_rate=perception_lr))
     try:

@@ -136,3 +136,30 @@ def test_perception_commands_name_bad_inputs(tmp_path):
     result = runner.invoke(app, ["evaluate", "--driver", "pixels", "--weighting", "cubic"])
     assert result.exit_code == 2 and "unknown weighting 'cubic'" in result.output
     assert "Traceback" not in result.output
+
+
+def test_train_coupled_smoke_checkpoints_both_sides(tmp_path):
+    from racing.agents.policy import SonarAgent
+    from racing.perception.checkpoint import read_perception_metadata
+
+    out = tmp_path / "coupled"
+    result = runner.invoke(app, ["train-coupled", "--out", str(out), "--iterations", "1", "--envs", "2",
+                                 "--rollout-steps", "16", "--batch-size", "16", "--epochs", "1",
+                                 "--eval-tracks", "procedural:1000000", "--eval-seconds", "5", "--threads", "1",
+                                 "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "iteration  0 (plug and play)" in result.output and "iteration  1:" in result.output
+    history = json.loads((out / "history.json").read_text())
+    assert [h["iteration"] for h in history] == [0, 1] and history[1]["steps"] == 32
+    for directory in (out, out / "last"):
+        SonarAgent.load(directory / "agent.zip")
+        assert "coupled" in read_perception_metadata(directory / "perception.safetensors")
+    assert (out / "rollout_distance.png").read_bytes()[:4] == b"\x89PNG"
+    assert SonarAgent.load(out / "last" / "agent.zip").metadata["coupled"]["iteration"] == 1
+
+
+def test_train_coupled_keeps_held_out_tracks_out():
+    result = runner.invoke(app, ["train-coupled", "--eval-tracks", "meadow"])
+    assert result.exit_code == 2 and "'meadow' is a dev track" in result.output
+    result = runner.invoke(app, ["evaluate", "--tracks", "procedural:wavy:3"])
+    assert result.exit_code == 2 and "unknown style 'wavy'" in result.output

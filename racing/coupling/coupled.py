@@ -57,6 +57,7 @@ class CoupledConfig:
     eval_tracks: tuple[str, ...] = ("sweepfield", "procedural:1000000", "procedural:technical:1000000")
     eval_episodes: int = 1
     eval_max_laps: int = 1
+    eval_max_sim_time_s: float = 1200.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -150,7 +151,7 @@ def _advantages(rewards, values, dones_after, last_values, gamma, lam):
 def _evaluate(agent: AgentLearner, perception: PerceptionLearner, config: CoupledConfig) -> dict:
     driver = PixelDriver(agent.driver(), perception.model)
     results = evaluate(lambda: driver, list(config.eval_tracks), config.eval_episodes, config.seed,
-                       EpisodeCap(max_laps=config.eval_max_laps), workers=1, progress=False)
+                       EpisodeCap(config.eval_max_laps, config.eval_max_sim_time_s), workers=1, progress=False)
     per_track: dict[str, list[float]] = {}
     for r in results:
         per_track.setdefault(r.track, []).append(r.distance_m)
