@@ -31,3 +31,17 @@ def test_pixel_pipeline_drives_a_lap_of_the_dev_track():
     result, = evaluate(lambda: driver, ["meadow"], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
                        progress=False)
     assert result.distance_m >= 3000.0, result
+
+
+def test_shipped_coupled_pair_records_its_training_and_drives():
+    from racing.coupling.coupled import SHIPPED_COUPLED
+    from racing.perception.checkpoint import read_perception_metadata
+
+    driver = PixelDriver.load(SHIPPED_COUPLED / "agent.zip", SHIPPED_COUPLED / "perception.safetensors")
+    agent_record = driver.agent.metadata["coupled"]
+    cnn_record = read_perception_metadata(SHIPPED_COUPLED / "perception.safetensors")["coupled"]
+    assert agent_record["iteration"] == cnn_record["iteration"] >= 1
+    assert agent_record["steps"] == cnn_record["steps"] > 0
+    result, = evaluate(lambda: driver, ["meadow"], episodes=1, seed=0, cap=EpisodeCap(max_laps=1, max_sim_time_s=20.0),
+                       workers=1, progress=False)
+    assert result.end == "time_limit" and result.distance_m > 300.0, result
