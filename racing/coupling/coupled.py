@@ -235,9 +235,9 @@ def train_coupled(agent_path: str | Path, perception_path: str | Path, out_dir: 
             last = agent.values(_observations(PredictedRays(perception.predict(envs.frames)), envs.measured))
             advantages, returns = _advantages(rewards, values, dones, last, agent.gamma, agent.gae_lambda)
             steps_done += T * N
-            flat = lambda a: a.reshape(T * N, *a.shape[2:])  # noqa: E731
-            batch = {"frames": flat(frames), "measured": flat(measured), "actions": flat(actions),
-                     "log_probs": flat(log_probs), "advantages": flat(advantages), "returns": flat(returns)}
+            batch = {name: array.reshape(T * N, *array.shape[2:]) for name, array in
+                     (("frames", frames), ("measured", measured), ("actions", actions), ("log_probs", log_probs),
+                      ("advantages", advantages), ("returns", returns))}
             stats = []
             for _ in range(config.n_epochs):
                 order = shuffle.permutation(T * N)

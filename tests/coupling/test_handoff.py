@@ -1,7 +1,6 @@
 """The coupled step's hand-off: the CNN's parameters get exactly the end-to-end gradient."""
 
 import ast
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

@@ -1,4 +1,3 @@
-from dataclasses import replace
 from functools import partial
 
 import pytest
@@ -20,8 +19,3 @@ def tiny_dataset(tmp_path_factory):
     directory = tmp_path_factory.mktemp("dataset")
     collect_tiny(directory)
     return directory
-
-
-@pytest.fixture
-def tiny_config():
-    return replace(TINY)

@@ -6,7 +6,7 @@ import pytest
 
 from racing.tracks.catalog import resolve_track, shipped_tracks
 from racing.tracks.errors import TrackError
-from racing.tracks.geometry import build_track, fit_widths_to_turns
+from racing.tracks.geometry import fit_widths_to_turns
 from racing.tracks.io import load_track, read_racetrack_csv, read_track_spec, write_track_spec
 from tests.conftest import REAL_TRACKS, circle_track_dict
 
