@@ -35,7 +35,7 @@ def _drive(env, steps: int, seed: int) -> int:
     return resets
 
 
-class _Timed:
+class Timed:
     """Wraps a bound method and adds its wall time to a counter."""
 
     def __init__(self, method, totals: dict, key: str) -> None:
@@ -63,10 +63,10 @@ def bench_mode(mode: str, track: str, steps: int, seed: int, repeats: int) -> Be
         rates.append(steps / (time.perf_counter() - start))
     base = env.unwrapped
     totals = {"physics": 0.0, "rays": 0.0, "camera": 0.0}
-    base.car.advance = _Timed(base.car.advance, totals, "physics")
-    base._sonar.read = _Timed(base._sonar.read, totals, "rays")
+    base.car.advance = Timed(base.car.advance, totals, "physics")
+    base._sonar.read = Timed(base._sonar.read, totals, "rays")
     if base._camera is not None:
-        base._camera.capture = _Timed(base._camera.capture, totals, "camera")
+        base._camera.capture = Timed(base._camera.capture, totals, "camera")
     start = time.perf_counter()
     _drive(env, steps, seed)
     total = time.perf_counter() - start

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from gymnasium.wrappers import TimeLimit
 
+from racing.bench import Timed
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
 
@@ -57,20 +58,10 @@ def bench_pipeline(driver: PixelDriver, track: str, steps: int, seed: int = 0) -
     env = TimeLimit(driver.wrap_env(TrackEnv(track, observation="both", config=driver.env_config)), 600)
     base = env.unwrapped
     totals = {"camera": 0.0, "cnn": 0.0, "agent": 0.0}
-
-    def timed(method, key):
-        def call(*args, **kwargs):
-            start = time.perf_counter()
-            try:
-                return method(*args, **kwargs)
-            finally:
-                totals[key] += time.perf_counter() - start
-        return call
-
     observation, info = env.reset(seed=seed)
-    base._camera.capture = timed(base._camera.capture, "camera")
-    driver.model.forward = timed(driver.model.forward, "cnn")
-    act = timed(driver.act, "agent")
+    base._camera.capture = Timed(base._camera.capture, totals, "camera")
+    driver.model.forward = Timed(driver.model.forward, totals, "cnn")
+    act = Timed(driver.act, totals, "agent")
     resets = 1
     start = time.perf_counter()
     for _ in range(steps):

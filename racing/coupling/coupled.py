@@ -95,7 +95,6 @@ class _PixelEnvs:
         dones = np.zeros(len(self.envs), dtype=bool)
         truncated_obs: dict[int, dict] = {}
         finished: list[dict] = []
-        frames, measured = self.frames.copy(), self.measured.copy()
         for k, env in enumerate(self.envs):
             obs, reward, terminated, truncated, info = env.step(actions[k])
             rewards[k] = reward
@@ -106,8 +105,7 @@ class _PixelEnvs:
                 if truncated and not terminated:
                     truncated_obs[k] = obs
                 obs, _ = env.reset()
-            frames[k], measured[k] = obs["camera"], obs["sonar"]
-        self.frames, self.measured = frames, measured
+            self.frames[k], self.measured[k] = obs["camera"], obs["sonar"]
         return rewards, dones, truncated_obs, finished
 
     def close(self) -> None:
@@ -124,12 +122,12 @@ def coupled_step(agent: AgentLearner, perception: PerceptionLearner, frames: np.
                  actions: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
                  returns: torch.Tensor) -> dict:
     """Steps 1 and 3–6 on one minibatch; only the two messages cross between the sides."""
-    sent = PredictedRays(perception.predict(frames))
+    sent = PredictedRays(perception.predict_for_update(frames))
     observations = _observations(sent, measured).requires_grad_(True)
     update = agent.update(observations, actions, old_log_probs, advantages, returns)
     back = RaysGradient(update.observation_grad[:, :sent.shape[1]].contiguous())
     back.check_matches(sent)
-    grad_norm = perception.update(frames, back.d_loss_d_rays)
+    grad_norm = perception.update(back.d_loss_d_rays)
     return {"policy_loss": update.policy_loss, "value_loss": update.value_loss, "approx_kl": update.approx_kl,
             "cnn_grad_norm": grad_norm}
 

@@ -28,22 +28,27 @@ class PerceptionLearner:
         self.model = model.eval()
         self.config = config
         self.optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+        self._pending: torch.Tensor | None = None
 
     def predict(self, frames: np.ndarray) -> torch.Tensor:
         """Rays (N, R) for stacked frames (N, 3, 64, 64), without gradients."""
         with torch.no_grad():
             return self.model(torch.from_numpy(np.ascontiguousarray(frames)))
 
-    def surrogate(self, frames: np.ndarray, rays_grad: torch.Tensor) -> torch.Tensor:
-        """``Σ g · ŷ(frames)`` with ``g`` constant: its gradient in θ is the hand-off's chain rule."""
-        rays = self.model(torch.from_numpy(np.ascontiguousarray(frames)))
+    def predict_for_update(self, frames: np.ndarray) -> torch.Tensor:
+        """Rays for ``frames``, detached for sending; the graph stays here for :meth:`update`."""
+        self._pending = self.model(torch.from_numpy(np.ascontiguousarray(frames)))
+        return self._pending.detach()
+
+    def update(self, rays_grad: torch.Tensor) -> float:
+        """One step on ``Σ g · ŷ`` (g constant) for the last :meth:`predict_for_update`; the
+        gradient norm before clipping. Its gradient in θ is the hand-off's chain rule, g · ∂ŷ/∂θ."""
+        rays, self._pending = self._pending, None
+        if rays is None:
+            raise ValueError("update() needs a predict_for_update() first")
         if rays.shape != rays_grad.shape:
             raise ValueError(f"gradient of shape {tuple(rays_grad.shape)} for predictions of shape {tuple(rays.shape)}")
-        return (rays_grad.detach() * rays).sum()
-
-    def update(self, frames: np.ndarray, rays_grad: torch.Tensor) -> float:
-        """One optimiser step along the handed-back gradient; the gradient norm before clipping."""
-        loss = self.surrogate(frames, rays_grad)
+        loss = (rays_grad.detach() * rays).sum()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.max_grad_norm)
