@@ -77,10 +77,12 @@ def tracks_generate(
     seed: int = typer.Option(..., help="Same seed, same track."),
     out: Path = typer.Option(..., "--out", help="The track file to write (.json)."),
     split: str = typer.Option("train", help="train, dev or test."),
+    style: str = typer.Option("flowing", help="flowing, technical (hairpins, chicanes) or circuit (straights "
+                              "into corners down to hairpins, like a real circuit)."),
 ) -> None:
     """Write a procedurally generated track."""
     try:
-        spec = generate_track_spec(seed, split=split)
+        spec = generate_track_spec(seed, split=split, style=style)
         write_track_spec(spec, out)
         track = build_track(spec, out)
     except TrackError as err:

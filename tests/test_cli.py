@@ -49,6 +49,11 @@ def test_generate_is_seeded(tmp_path):
     for path in (a, b):
         assert runner.invoke(app, ["tracks", "generate", "--seed", "11", "--out", str(path)]).exit_code == 0
     assert a.read_text() == b.read_text()
+    circuit = tmp_path / "circuit.json"
+    result = runner.invoke(app, ["tracks", "generate", "--seed", "11", "--style", "circuit", "--out", str(circuit)])
+    assert result.exit_code == 0 and "procedural-circuit-11" in result.output
+    result = runner.invoke(app, ["tracks", "generate", "--seed", "11", "--style", "curvy", "--out", str(circuit)])
+    assert result.exit_code == 2 and "unknown style 'curvy'" in result.output
 
 
 def test_bench_runs_and_reports_the_breakdown():

@@ -8,6 +8,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from racing.envs.track_env import TrackEnvConfig
+from racing.tracks.generator import STYLE_NAMES
 
 ALGORITHMS = ("ppo", "a2c")
 
@@ -27,7 +28,9 @@ class AgentConfig:
     train_tracks: tuple[str, ...] = ("sweepfield",)  # shipped train-split names or train-split files
     procedural: bool = False  # also train on procedurally generated tracks
     procedural_tracks: int = 200  # the pool: generator seeds 0 … N-1 (``racing tracks generate --seed``)
-    procedural_style: str = "flowing"  # "flowing", "technical" (hairpins, chicanes) or "mixed" (half each)
+    # "flowing", "technical" (hairpins, chicanes), "circuit" (straights into hairpins and chicanes),
+    # several joined by "+" (the pool's seeds take them in turn), or "mixed" for "flowing+technical"
+    procedural_style: str = "flowing"
     procedural_share: float = 0.5  # share of the envs that draw from the pool when ``procedural``
     n_envs: int = 8  # envs stepped in this one process (DummyVecEnv)
     n_steps: int = 256
@@ -74,24 +77,30 @@ class AgentConfig:
             raise ConfigError(f"hidden_sizes must be positive layer widths, not {self.hidden_sizes}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
-        if self.procedural_style not in ("flowing", "technical", "mixed"):
-            raise ConfigError(f"procedural_style must be flowing, technical or mixed, not {self.procedural_style!r}")
+        unknown = [style for style in self.procedural_styles() if style not in STYLE_NAMES]
+        if unknown:
+            raise ConfigError(f"procedural_style {self.procedural_style!r}: unknown style(s) {unknown}; "
+                              f"styles are {', '.join(STYLE_NAMES)}, joined by '+', or 'mixed'")
         pool_seeds = set(self.procedural_pool())
         if not self.eval_tracks or pool_seeds & set(self.eval_tracks):
             raise ConfigError(f"eval_tracks must be non-empty and outside the training pool, not {self.eval_tracks}")
         if not self.train_tracks and not self.procedural:
             raise ConfigError("train_tracks is empty and procedural is off: nothing to train on")
 
+    def procedural_styles(self) -> list[str]:
+        return ["flowing", "technical"] if self.procedural_style == "mixed" else self.procedural_style.split("+")
+
     def procedural_pool(self) -> list[str]:
-        """The procedural track sources trained on (empty without ``procedural``)."""
+        """The procedural track sources trained on (empty without ``procedural``): seed k has
+        the (k mod number of styles)-th style."""
         if not self.procedural:
             return []
-        seeds = range(self.procedural_tracks)
-        if self.procedural_style == "flowing":
-            return [f"procedural:{k}" for k in seeds]
-        if self.procedural_style == "technical":
-            return [f"procedural:technical:{k}" for k in seeds]
-        return [f"procedural:{k}" if k % 2 == 0 else f"procedural:technical:{k}" for k in seeds]
+        styles = self.procedural_styles()
+        sources = []
+        for k in range(self.procedural_tracks):
+            style = styles[k % len(styles)]
+            sources.append(f"procedural:{k}" if style == "flowing" else f"procedural:{style}:{k}")
+        return sources
 
     def env_config(self) -> TrackEnvConfig:
         return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,

@@ -80,15 +80,22 @@ def make_train_vec_env(config: AgentConfig):
     return vec_env
 
 
-def build_model(config: AgentConfig, vec_env):
-    common = dict(policy="MlpPolicy", env=vec_env, learning_rate=config.learning_rate, n_steps=config.n_steps,
-                  gamma=config.gamma, gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
-                  vf_coef=config.vf_coef, max_grad_norm=config.max_grad_norm, policy_kwargs=policy_kwargs(config),
-                  use_sde=config.use_sde, sde_sample_freq=config.sde_sample_freq if config.use_sde else -1,
-                  seed=config.seed, device="cpu", verbose=0)
+def hyperparameters(config: AgentConfig) -> dict:
+    """The algorithm's settings from ``config``: a resumed run (a fine-tune) takes them from its
+    config, not from the checkpoint."""
+    common = dict(learning_rate=config.learning_rate, n_steps=config.n_steps, gamma=config.gamma,
+                  gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, vf_coef=config.vf_coef,
+                  max_grad_norm=config.max_grad_norm,
+                  sde_sample_freq=config.sde_sample_freq if config.use_sde else -1)
     if config.algorithm == "ppo":
-        return PPO(batch_size=config.batch_size, n_epochs=config.n_epochs, clip_range=config.clip_range, **common)
-    return A2C(**common)
+        common.update(batch_size=config.batch_size, n_epochs=config.n_epochs, clip_range=config.clip_range)
+    return common
+
+
+def build_model(config: AgentConfig, vec_env):
+    algorithm = ALGORITHM_CLASSES[config.algorithm]
+    return algorithm(policy="MlpPolicy", env=vec_env, policy_kwargs=policy_kwargs(config), use_sde=config.use_sde,
+                     seed=config.seed, device="cpu", verbose=0, **hyperparameters(config))
 
 
 class TrainingMonitor(BaseCallback):
@@ -181,7 +188,7 @@ def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | N
             if getattr(recorded, name) != getattr(config, name):
                 raise CheckpointError(f"{resume}: trained with {name}={getattr(recorded, name)!r}, "
                                       f"but the config says {getattr(config, name)!r}")
-        model = algorithm.load(resume, env=vec_env, device="cpu")
+        model = algorithm.load(resume, env=vec_env, device="cpu", custom_objects=hyperparameters(config))
         if isinstance(vec_env, VecNormalize) and "reward_normalization" in metadata:
             stats = metadata["reward_normalization"]
             vec_env.ret_rms.mean, vec_env.ret_rms.var = np.float64(stats["mean"]), np.float64(stats["var"])

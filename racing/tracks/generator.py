@@ -27,35 +27,107 @@ STYLES = {
     "flowing": TrackStyle((10, 17), 0.35, (320.0, 700.0), 0.45, 2.5),
     "technical": TrackStyle((16, 26), 0.45, (300.0, 600.0), 0.3, 1.6),  # hairpins and chicanes
 }
+CIRCUIT = "circuit"  # straights joined by arcs, like a real circuit: long braking zones into hairpins
+STYLE_NAMES = (*STYLES, CIRCUIT)
+CIRCUIT_SAMPLE_M = 5.0  # spacing of the generated centre-line points (the racetrack-database's)
+
+
+def _with_chicanes(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Put a chicane (a sideways jog of 8–20 m over 40–90 m) in about a third of the long straights."""
+    out = []
+    for k in range(len(vertices)):
+        a, b = vertices[k], vertices[(k + 1) % len(vertices)]
+        out.append(a)
+        length = float(np.linalg.norm(b - a))
+        if length < 300.0 or rng.random() > 0.35:
+            continue
+        along, left = (b - a) / length, np.array([-(b - a)[1], (b - a)[0]]) / length
+        jog_length, offset = rng.uniform(40.0, 90.0), rng.uniform(8.0, 20.0) * rng.choice([-1.0, 1.0])
+        entry = a + along * rng.uniform(0.3, 0.7) * (length - jog_length)
+        out += [entry, entry + along * jog_length / 3 + left * offset,
+                entry + along * 2 * jog_length / 3 + left * offset, entry + along * jog_length]
+    return np.array(out)
+
+
+def _circuit_centre_line(rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """A polygon with jittered, sometimes re-entrant corners, each rounded by an arc.
+
+    Corner radii run from 1.2 half widths (a hairpin) to 60 m; re-entrant corners turn the other
+    way, which gives chicanes and turns of more than 150°. Returns the points and the half width.
+    """
+    n = int(rng.integers(5, 11))
+    angles = 2.0 * np.pi * (np.arange(n) + rng.uniform(-0.3, 0.3, n)) / n
+    radii = rng.uniform(350.0, 800.0) * rng.uniform(0.2, 1.0, n)
+    vertices = _with_chicanes(np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1), rng)
+    n = len(vertices)
+    half_width = rng.uniform(4.0, 7.0)
+    edges = np.roll(vertices, -1, axis=0) - vertices  # edge k runs from vertex k to k + 1
+    lengths = np.linalg.norm(edges, axis=1)
+    directions = edges / lengths[:, None]
+    incoming = np.roll(directions, 1, axis=0)
+    turns = np.arctan2(incoming[:, 0] * directions[:, 1] - incoming[:, 1] * directions[:, 0],
+                       np.sum(incoming * directions, axis=1))
+    half_tan = np.maximum(np.tan(np.abs(turns) / 2.0), 1e-9)
+    cuts = np.minimum(rng.uniform(1.2 * half_width, 60.0, n) * half_tan,
+                      0.45 * np.minimum(lengths, np.roll(lengths, 1)))
+    points = []
+    for k in range(n):
+        arc_radius = cuts[k] / half_tan[k]
+        arc_start = vertices[k] - incoming[k] * cuts[k]
+        left = np.array([-incoming[k][1], incoming[k][0]])
+        centre = arc_start + np.sign(turns[k]) * arc_radius * left
+        phi0 = np.arctan2(arc_start[1] - centre[1], arc_start[0] - centre[0])
+        steps = max(2, int(np.ceil(abs(turns[k]) * arc_radius / CIRCUIT_SAMPLE_M)) + 1)
+        for phi in phi0 + np.sign(turns[k]) * np.linspace(0.0, abs(turns[k]), steps):
+            points.append(centre + arc_radius * np.array([np.cos(phi), np.sin(phi)]))
+        straight_start = vertices[k] + directions[k] * cuts[k]
+        straight_end = vertices[(k + 1) % n] - directions[k] * cuts[(k + 1) % n]
+        straight = float(np.linalg.norm(straight_end - straight_start))
+        for along in np.arange(CIRCUIT_SAMPLE_M, straight - CIRCUIT_SAMPLE_M / 2, CIRCUIT_SAMPLE_M):
+            points.append(straight_start + directions[k] * along)
+    return np.array(points), half_width
+
+
+def _spline_centre_line(rng: np.random.Generator, p: TrackStyle) -> np.ndarray:
+    """Control points at jittered angles around a centre with random radii (as in gymnasium's
+    CarRacing); the periodic spline through them is the centre line."""
+    n = int(rng.integers(*p.points))
+    base = 2.0 * np.pi * np.arange(n) / n
+    angles = base + rng.uniform(-p.angle_jitter, p.angle_jitter, n) * (2.0 * np.pi / n)
+    mean_radius = rng.uniform(*p.mean_radius_m)
+    radii = mean_radius * rng.uniform(p.radius_spread, 1.0, n)
+    return np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
 
 
 def generate_track_spec(seed: int, split: str = "train", style: str = "flowing") -> TrackSpec:
-    """A closed track of about 2–5 km and 10–15 m width, drawn from ``seed``.
+    """A closed track of about 2–5 km (6 km for ``"circuit"``) drawn from ``seed``.
 
-    Control points sit at jittered angles around a centre with random radii (as in gymnasium's
-    CarRacing); a periodic spline through them makes the centre line. Draws that fail the
-    track checks (crossings, folds, overlaps) are redrawn from the same generator. ``style`` is
-    ``"flowing"`` (sweeping turns) or ``"technical"`` (more and tighter turns, down to hairpins).
+    ``style`` is ``"flowing"`` (sweeping turns, 10–15 m wide), ``"technical"`` (more and tighter
+    turns, down to hairpins) or ``"circuit"`` (straights of up to 1 km into corners from 60 m
+    radius down to hairpins, 8–14 m wide, like the imported real circuits). Draws that fail the
+    track checks (crossings, folds, overlaps) are redrawn from the same generator; either
+    direction of travel is equally likely.
     """
-    if style not in STYLES:
-        raise TrackError(f"procedural-{seed}", f"unknown style {style!r}; styles are {', '.join(STYLES)}")
-    p = STYLES[style]
+    if style not in STYLE_NAMES:
+        raise TrackError(f"procedural-{seed}", f"unknown style {style!r}; styles are {', '.join(STYLE_NAMES)}")
     rng = np.random.default_rng(seed)
     for _ in range(MAX_ATTEMPTS):
-        n = int(rng.integers(*p.points))
-        base = 2.0 * np.pi * np.arange(n) / n
-        angles = base + rng.uniform(-p.angle_jitter, p.angle_jitter, n) * (2.0 * np.pi / n)
-        mean_radius = rng.uniform(*p.mean_radius_m)
-        radii = mean_radius * rng.uniform(p.radius_spread, 1.0, n)
-        points = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
+        if style == CIRCUIT:
+            points, half_width = _circuit_centre_line(rng)
+        else:
+            points = _spline_centre_line(rng, STYLES[style])
         if rng.random() < 0.5:
             points = points[::-1]
-        points = np.roll(points, -int(rng.integers(n)), axis=0)
-        half_width = rng.uniform(5.0, 7.5)
+        points = np.roll(points, -int(rng.integers(len(points))), axis=0)
+        if style == CIRCUIT:
+            min_radius_m, max_length_m = 1.1 * half_width, 6000.0
+        else:
+            half_width = rng.uniform(5.0, 7.5)
+            min_radius_m, max_length_m = STYLES[style].min_turn_radius_widths * half_width, 5000.0
         spec = TrackSpec(
             name=f"procedural-{seed}" if style == "flowing" else f"procedural-{style}-{seed}",
             split=split,
-            provenance=f"procedural generator, seed {seed}",
+            provenance=f"procedural generator, {style} style, seed {seed}",
             centerline_m=points,
             width_left_m=np.array(half_width),
             width_right_m=np.array(half_width),
@@ -66,6 +138,6 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
         except TrackError:
             continue
         min_radius = 1.0 / float(np.abs(track.curvature).max())
-        if 2000.0 <= track.length_m <= 5000.0 and min_radius >= p.min_turn_radius_widths * half_width:
+        if 2000.0 <= track.length_m <= max_length_m and min_radius >= min_radius_m:
             return spec
     raise TrackError(f"procedural-{seed}", f"no valid track after {MAX_ATTEMPTS} draws")

@@ -23,6 +23,7 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"n_envs": 0}, "n_envs must be at least 1"),
     ({"hidden_sizes": []}, "hidden_sizes"),
     ({"train_tracks": [], "procedural": False}, "nothing to train on"),
+    ({"procedural_style": "flowing+curvy"}, r"unknown style\(s\) \['curvy'\]"),
 ])
 def test_bad_values_are_named(values, message):
     with pytest.raises(ConfigError, match=message):
@@ -41,3 +42,10 @@ def test_procedural_share_splits_the_envs():
     assert sources.count(["sweepfield"]) == 4
     assert sources.count(["procedural:0", "procedural:1", "procedural:2"]) == 4
     assert track_sources_per_env(AgentConfig(n_envs=2)) == [["sweepfield"], ["sweepfield"]]
+
+
+def test_procedural_styles_take_the_pool_seeds_in_turn():
+    pool = AgentConfig(procedural=True, procedural_tracks=5, procedural_style="flowing+circuit").procedural_pool()
+    assert pool == ["procedural:0", "procedural:circuit:1", "procedural:2", "procedural:circuit:3", "procedural:4"]
+    mixed = AgentConfig(procedural=True, procedural_tracks=2, procedural_style="mixed").procedural_pool()
+    assert mixed == ["procedural:0", "procedural:technical:1"]

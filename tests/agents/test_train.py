@@ -50,10 +50,11 @@ def test_checkpoint_loads_back_to_identical_predictions(trained):
 
 def test_training_resumes_from_a_checkpoint(trained, tmp_path):
     out, result = trained
-    longer = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 3072})
+    longer = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 3072, "learning_rate": 1e-5})
     resumed = train_agent(longer, tmp_path, resume=result.last_path, progress=False)
     assert resumed.num_timesteps == 3072
     assert read_metadata(resumed.last_path)["num_timesteps"] == 3072
+    assert PPO.load(resumed.last_path, device="cpu").learning_rate == 1e-5  # a fine-tune takes its config's rate
     other = AgentConfig.from_dict({**SMOKE.to_dict(), "hidden_sizes": [8]})
     with pytest.raises(CheckpointError, match="hidden_sizes"):
         train_agent(other, tmp_path, resume=result.last_path, progress=False)

@@ -76,3 +76,22 @@ def test_technical_style_has_tighter_turns_and_unknown_styles_are_named():
         assert "unknown style 'wiggly'" in str(err)
     else:
         raise AssertionError("no error for an unknown style")
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 10_000))
+def test_circuit_tracks_are_valid_with_straights_and_hairpins(seed):
+    circuit = build_track(generate_track_spec(seed, style="circuit"), "circuit")
+    assert 2000 <= circuit.length_m <= 6000
+    widths = circuit.width_left_m + circuit.width_right_m
+    assert 8.0 <= widths.min() <= widths.max() <= 14.0
+    straight_m = np.sum(np.gradient(circuit.s_m)[np.abs(circuit.curvature) < 1.0 / 500.0])
+    assert straight_m > 0.5 * circuit.length_m
+
+
+def test_circuit_style_is_seeded_and_tighter_than_technical():
+    a, b = generate_track_spec(3, style="circuit"), generate_track_spec(3, style="circuit")
+    assert np.array_equal(a.centerline_m, b.centerline_m)
+    tightest = {style: np.median([1.0 / np.abs(build_track(generate_track_spec(s, style=style), "t").curvature).max()
+                                  for s in range(6)]) for style in ("technical", "circuit")}
+    assert tightest["circuit"] < tightest["technical"]
