@@ -56,6 +56,7 @@ class AgentConfig:
     sensor_noise_std: float = 0.0  # training-time noise on the normalised rays
     termination_penalty: float = 20.0  # reward subtracted when a training episode terminates
     episode_steps: int = 6000  # training episode step limit (5 simulated minutes at 20 Hz)
+    start_anywhere: bool = False  # training episodes start at a random point of the lap, not the start line
     # bookkeeping
     # the best checkpoint is chosen on the dev track and on procedural tracks outside the training pool
     eval_tracks: tuple[str, ...] = ("meadow", "procedural:1000000", "procedural:1000001")
@@ -105,7 +106,7 @@ class AgentConfig:
     def env_config(self) -> TrackEnvConfig:
         return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,
                               include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
-                              termination_penalty=self.termination_penalty)
+                              termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -64,6 +64,7 @@ class TrackEnvConfig:
     off_track_terminates: bool = True  # False: drive on until a barrier is hit
     max_laps: int | None = None  # truncate once this many laps are complete
     start_jitter_s_m: float = 10.0  # start up to this far past the start line
+    start_anywhere: bool = False  # start at a uniformly drawn point of the lap instead (training variety)
     start_jitter_lateral_m: float = 1.0
     start_jitter_yaw_deg: float = 3.0
     start_speed_mps: float = 0.0
@@ -95,6 +96,12 @@ class TrackEnv(gym.Env):
     Metres of progress along the centre line this step (negative when going back), minus
     ``termination_penalty`` on the step that terminates. ``info`` has the parts:
     ``reward_progress`` and ``reward_penalty``.
+
+    ## Starting State
+    At rest on the centre line, up to ``start_jitter_s_m`` past the start line, jittered across
+    and in heading; with ``start_anywhere``, at a uniformly drawn point of the lap (for training:
+    every corner gets met, not only those near the start line). ``reset(options=...)`` takes
+    ``start_s_m``, ``start_lateral_m`` and ``start_yaw_offset_rad``.
 
     ## Episode Termination
     Terminated when the car's footprint leaves the drivable surface (road and kerbs), when it
@@ -230,7 +237,7 @@ class TrackEnv(gym.Env):
         self._load_world(key, track)
         c = self.config
         rng = self.np_random
-        s0 = options.get("start_s_m", float(rng.uniform(0.0, c.start_jitter_s_m)))
+        s0 = options.get("start_s_m", float(rng.uniform(0.0, track.length_m if c.start_anywhere else c.start_jitter_s_m)))
         lateral = options.get("start_lateral_m", float(rng.uniform(-c.start_jitter_lateral_m, c.start_jitter_lateral_m)))
         yaw_offset = options.get("start_yaw_offset_rad",
                                  math.radians(float(rng.uniform(-c.start_jitter_yaw_deg, c.start_jitter_yaw_deg))))

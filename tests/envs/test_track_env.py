@@ -1,4 +1,5 @@
 import pickle
+from dataclasses import replace
 from functools import partial
 import warnings
 
@@ -9,8 +10,9 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import racing
-from racing.envs.scripted import centre_line_action
-from racing.envs.track_env import TrackEnv
+from racing.envs.scripted import CentreLineDriver, centre_line_action
+from racing.envs.track_env import TrackEnv, TrackEnvConfig
+from racing.evaluation.rollout import EpisodeCap, make_eval_env
 from racing.envs.wrappers import FrameStack
 from racing.tracks.errors import TrackError
 
@@ -92,10 +94,6 @@ def test_off_track_and_stuck_are_detected():
 
 
 def test_barrier_contact_when_off_track_does_not_terminate():
-    from dataclasses import replace
-
-    from racing.envs.track_env import TrackEnvConfig
-
     env = TrackEnv(track="meadow", config=replace(TrackEnvConfig(), off_track_terminates=False))
     env.reset(seed=0)
     assert hold_until_terminated(env, [0.15, 1.0])["termination"] == "crashed"
@@ -191,3 +189,24 @@ def test_create_step_close_cycles_do_not_leak():
         cycle()
     growth = (rss_mb() - before) / 100
     assert growth < 0.4, f"{growth:.3f} MB per cycle"
+
+
+def test_start_anywhere_draws_the_start_along_the_lap_and_evaluation_starts_at_the_line():
+    env = TrackEnv(track="meadow", config=TrackEnvConfig(start_anywhere=True))
+    starts = []
+    for seed in range(8):
+        env.reset(seed=seed)
+        track = env.unwrapped.track
+        state = env.unwrapped.car.state
+        starts.append(float(np.argmin(np.hypot(*(track.xy_m - (state.x, state.y)).T))) / track.n_points * track.length_m)
+        assert env.unwrapped.car.state.vx == 0.0
+    env.reset(seed=3)
+    again = env.unwrapped.car.state
+    assert np.ptp(starts) > 0.5 * track.length_m  # spread over the lap, not within 10 m of the line
+    env.reset(seed=3)
+    assert (env.unwrapped.car.state.x, env.unwrapped.car.state.y) == (again.x, again.y)
+    env.close()
+    driver = CentreLineDriver(env_config=replace(TrackEnvConfig(), start_anywhere=True))
+    eval_env = make_eval_env(driver, "meadow", EpisodeCap(max_laps=1))
+    assert eval_env.unwrapped.config.start_anywhere is False
+    eval_env.close()
