@@ -57,6 +57,7 @@ class AgentConfig:
     termination_penalty: float = 20.0  # reward subtracted when a training episode terminates
     episode_steps: int = 6000  # training episode step limit (5 simulated minutes at 20 Hz)
     start_anywhere: bool = False  # training episodes start at a random point of the lap, not the start line
+    action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     # bookkeeping
     # the best checkpoint is chosen on the dev track and on procedural tracks outside the training pool
     eval_tracks: tuple[str, ...] = ("meadow", "procedural:1000000", "procedural:1000001")
@@ -106,7 +107,8 @@ class AgentConfig:
     def env_config(self) -> TrackEnvConfig:
         return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,
                               include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
-                              termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere)
+                              termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere,
+                              action_change_penalty=self.action_change_penalty)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

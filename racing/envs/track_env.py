@@ -58,6 +58,7 @@ class TrackEnvConfig:
     include_pose: bool = False  # append angle/pi and track_pos to the sonar vector
     speed_scale_mps: float = 50.0  # speeds are reported divided by this
     termination_penalty: float = 20.0  # subtracted from the reward when an episode terminates
+    action_change_penalty: float = 0.0  # times the squared change of the action since the last step, subtracted
     stuck_timeout_s: float = 5.0  # no new progress for this long ends the episode
     stuck_min_progress_m: float = 1.0
     max_backward_m: float = 10.0  # driving this far back from the best point ends the episode
@@ -94,8 +95,10 @@ class TrackEnv(gym.Env):
 
     ## Rewards
     Metres of progress along the centre line this step (negative when going back), minus
-    ``termination_penalty`` on the step that terminates. ``info`` has the parts:
-    ``reward_progress`` and ``reward_penalty``.
+    ``termination_penalty`` on the step that terminates, minus ``action_change_penalty`` times
+    the squared change of the (clipped) action since the last step (0 by default; it discourages
+    a policy that chatters between full left and full right). ``info`` has the parts:
+    ``reward_progress``, ``reward_penalty`` and ``reward_smoothness``.
 
     ## Starting State
     At rest on the centre line, up to ``start_jitter_s_m`` past the start line, jittered across
@@ -247,6 +250,7 @@ class TrackEnv(gym.Env):
         self.car.reset(float(x), float(y), math.atan2(ty, tx) + yaw_offset, c.start_speed_mps)
         self._pose = self._locator.reset(index, float(x), float(y), self.car.state.yaw)
         self._distance_m = 0.0
+        self._last_action = np.zeros(self.action_space.shape)
         self._best_m = 0.0
         self._laps = 0
         self._time_s = 0.0
@@ -275,8 +279,12 @@ class TrackEnv(gym.Env):
         truncation = "lap_limit" if c.max_laps is not None and self._laps >= c.max_laps and termination is None else None
         # reward
         penalty = -c.termination_penalty if termination is not None else 0.0
-        reward = pose.progress_m + penalty
-        info = self._info(pose.progress_m, penalty, termination, truncation, segmentation)
+        smoothness = 0.0
+        if c.action_change_penalty:
+            smoothness = -c.action_change_penalty * float(np.sum((self._action - self._last_action) ** 2))
+            self._last_action = self._action
+        reward = pose.progress_m + penalty + smoothness
+        info = self._info(pose.progress_m, penalty, termination, truncation, segmentation, smoothness)
         return obs, float(reward), termination is not None, truncation is not None, info
 
     def _controls(self, action) -> tuple[float, float, float]:
@@ -286,6 +294,7 @@ class TrackEnv(gym.Env):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action has a NaN or infinite value: {a}")
         a = np.clip(a, -1.0, 1.0)
+        self._action = a
         if self.config.action == "steer_accel":
             accel = float(a[1])
             return float(a[0]), max(accel, 0.0), max(-accel, 0.0)
@@ -335,7 +344,8 @@ class TrackEnv(gym.Env):
             return frame, segmentation
         return {"sonar": sonar, "camera": frame}, segmentation
 
-    def _info(self, progress: float, penalty: float, termination, truncation, segmentation) -> dict:
+    def _info(self, progress: float, penalty: float, termination, truncation, segmentation,
+              smoothness: float = 0.0) -> dict:
         s = self.car.state
         pose = self._pose
         info = {
@@ -351,6 +361,7 @@ class TrackEnv(gym.Env):
             "lateral_m": pose.lateral_m,
             "reward_progress": progress,
             "reward_penalty": penalty,
+            "reward_smoothness": smoothness,
             "termination": termination,
             "truncation": truncation,
         }

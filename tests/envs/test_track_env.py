@@ -210,3 +210,18 @@ def test_start_anywhere_draws_the_start_along_the_lap_and_evaluation_starts_at_t
     eval_env = make_eval_env(driver, "meadow", EpisodeCap(max_laps=1))
     assert eval_env.unwrapped.config.start_anywhere is False
     eval_env.close()
+
+
+def test_action_change_penalty_is_a_reward_part():
+    env = TrackEnv(track="meadow", config=TrackEnvConfig(action_change_penalty=0.5))
+    env.reset(seed=0)
+    rewards = []
+    for action in ([0.5, 1.0], [0.5, 1.0], [-0.5, 1.0]):
+        _, reward, _, _, info = env.step(np.array(action, dtype=np.float32))
+        assert reward == pytest.approx(info["reward_progress"] + info["reward_penalty"] + info["reward_smoothness"])
+        rewards.append(info["reward_smoothness"])
+    assert rewards == pytest.approx([-0.5 * (0.25 + 1.0), 0.0, -0.5 * 1.0])
+    _, info = env.reset(seed=1)
+    _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
+    assert info["reward_smoothness"] == 0.0  # the last action is forgotten at reset
+    env.close()
