@@ -44,6 +44,7 @@ class AgentConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     hidden_sizes: tuple[int, ...] = (64, 64)  # per layer, leaky ReLU, separate actor and critic
+    ray_features: str = "linear"  # the policy sees the rays as they are, or "log": also their logs
     log_std_init: float = -0.5
     use_sde: bool = False  # generalised state-dependent exploration (smoother, state-dependent noise)
     sde_sample_freq: int = 4  # steps between redraws of the gSDE noise matrix
@@ -79,6 +80,8 @@ class AgentConfig:
             raise ConfigError(f"hidden_sizes must be positive layer widths, not {self.hidden_sizes}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
+        if self.ray_features not in ("linear", "log"):
+            raise ConfigError(f"ray_features must be linear or log, not {self.ray_features!r}")
         unknown = [style for style in self.procedural_styles() if style not in STYLE_NAMES]
         if unknown:
             raise ConfigError(f"procedural_style {self.procedural_style!r}: unknown style(s) {unknown}; "

@@ -8,20 +8,48 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from racing.agents.checkpoint import CheckpointError, read_metadata, read_policy_state, space_bounds
 from racing.agents.config import AgentConfig, ConfigError
 from racing.envs.track_env import TrackEnvConfig
+from racing.sim.sensors import ray_angles
 
 SHIPPED_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent" / "agent.zip"
 
 
+NEAREST_LOG_RANGE = 0.005  # 1 m of the 200 m range: nearer readings share its log feature
+
+
+class LogRangeFeatures(BaseFeaturesExtractor):
+    """The observation with the log of each ray reading appended, scaled to [-1, 0].
+
+    A [0, 1] range spends its resolution on far walls; the log gives near ones (a hairpin's
+    apex, the edge beside the car) as much. Parameter-free and differentiable, so the input
+    stays the 19 normalised rays that a CNN can stand in for.
+    """
+
+    def __init__(self, observation_space: spaces.Box, n_rays: int) -> None:
+        super().__init__(observation_space, features_dim=int(observation_space.shape[0]) + n_rays)
+        self.n_rays = n_rays
+        self.scale = float(-np.log(NEAREST_LOG_RANGE))
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        rays = observations[:, : self.n_rays].clamp_min(NEAREST_LOG_RANGE)
+        return torch.cat([observations, torch.log(rays) / self.scale], dim=1)
+
+
 def policy_kwargs(config: AgentConfig) -> dict:
-    """The stable-baselines3 policy layout: separate actor and critic MLPs with leaky ReLU."""
+    """The stable-baselines3 policy layout: separate actor and critic MLPs with leaky ReLU, fed
+    the observation as it is or (``ray_features = "log"``) with :class:`LogRangeFeatures`."""
     sizes = list(config.hidden_sizes)
-    return {"net_arch": {"pi": sizes, "vf": sizes}, "activation_fn": nn.LeakyReLU,
-            "log_std_init": config.log_std_init}
+    kwargs = {"net_arch": {"pi": sizes, "vf": sizes}, "activation_fn": nn.LeakyReLU,
+              "log_std_init": config.log_std_init}
+    if config.ray_features == "log":
+        kwargs.update(features_extractor_class=LogRangeFeatures,
+                      features_extractor_kwargs={"n_rays": len(ray_angles(config.ray_angles))})
+    return kwargs
 
 
 class SonarAgent:

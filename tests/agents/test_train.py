@@ -113,3 +113,19 @@ def test_broken_checkpoints_are_named(trained, tmp_path):
         archive.writestr("racing.json", json.dumps({**meta, "format_version": 99}))  # the later entry wins
     with pytest.raises(CheckpointError, match="format version 99"):
         read_metadata(future)
+
+
+def test_log_ray_features_train_load_back_and_stay_differentiable(tmp_path):
+    config = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 1024, "ray_features": "log",
+                                    "procedural": False})
+    result = train_agent(config, tmp_path, progress=False)
+    agent = SonarAgent.load(result.last_path)
+    observations = np.random.default_rng(1).uniform(0.01, 1.0, (16, 21)).astype(np.float32)
+    expected, _ = PPO.load(result.last_path, device="cpu").predict(observations, deterministic=True)
+    np.testing.assert_array_equal(agent.actions(observations), expected)
+    features = agent.policy.extract_features(torch.as_tensor(observations), agent.policy.pi_features_extractor)
+    assert features.shape == (16, 21 + 19)
+    assert torch.allclose(features[:, 21:], torch.log(torch.as_tensor(observations[:, :19])) / -np.log(0.005))
+    assert np.all(np.isfinite(agent.action_jacobian(observations)))
+    with pytest.raises(CheckpointError, match="ray_features"):
+        train_agent(SMOKE, tmp_path / "other", resume=result.last_path, progress=False)
