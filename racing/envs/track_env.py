@@ -18,7 +18,8 @@ from racing.sim.sensors import Camera, CameraConfig, Sonar, TrackLocator
 from racing.sim.sensors import ray_angles as resolve_ray_angles
 from racing.sim.world import TrackWorld, WorldConfig
 from racing.tracks.catalog import resolve_track
-from racing.tracks.generator import generate_track_spec
+from racing.tracks.errors import TrackError
+from racing.tracks.generator import STYLE_NAMES, generate_track_spec
 from racing.tracks.geometry import Track, build_track
 
 OBSERVATIONS = ("sonar", "camera", "both")
@@ -198,8 +199,8 @@ class TrackEnv(gym.Env):
             procedural = parse_procedural(source)
             if procedural is None:
                 resolve_track(source)  # fail now, with the track error, not at the first reset
-            else:
-                procedural_track(procedural[1], procedural[0])
+            elif procedural[0] not in STYLE_NAMES:
+                raise TrackError(source, f"unknown style {procedural[0]!r}; styles are {', '.join(STYLE_NAMES)}")
         return sources
 
     def _pick_track(self) -> tuple[str, Track]:
