@@ -3,6 +3,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# the same examples on every run: a property test that fails, fails again (and CI is reproducible)
+settings.register_profile("derandomized", derandomize=True)
+settings.load_profile("derandomized")
 
 REAL_TRACKS = Path(__file__).resolve().parents[2] / "shared" / "real-tracks"
 

@@ -9,7 +9,7 @@ import numpy as np
 from racing.tracks.errors import TrackError
 from racing.tracks.geometry import TrackSpec, build_track
 
-MAX_ATTEMPTS = 200
+MAX_ATTEMPTS = 2000  # draws per seed; a twisty style can need hundreds (technical seed 358: over 200)
 
 
 @dataclass(frozen=True)

@@ -95,3 +95,8 @@ def test_circuit_style_is_seeded_and_tighter_than_technical():
     tightest = {style: np.median([1.0 / np.abs(build_track(generate_track_spec(s, style=style), "t").curvature).max()
                                   for s in range(6)]) for style in ("technical", "circuit")}
     assert tightest["circuit"] < tightest["technical"]
+
+
+def test_a_seed_that_needs_hundreds_of_draws_still_generates():
+    track = build_track(generate_track_spec(358, style="technical"), "technical-358")  # over 200 draws
+    assert 2000 <= track.length_m <= 5000
