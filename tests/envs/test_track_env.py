@@ -201,10 +201,10 @@ def test_start_anywhere_draws_the_start_along_the_lap_and_evaluation_starts_at_t
         starts.append(float(np.argmin(np.hypot(*(track.xy_m - (state.x, state.y)).T))) / track.n_points * track.length_m)
         assert env.unwrapped.car.state.vx == 0.0
     env.reset(seed=3)
-    again = env.unwrapped.car.state
+    first = (env.unwrapped.car.state.x, env.unwrapped.car.state.y)
     assert np.ptp(starts) > 0.5 * track.length_m  # spread over the lap, not within 10 m of the line
     env.reset(seed=3)
-    assert (env.unwrapped.car.state.x, env.unwrapped.car.state.y) == (again.x, again.y)
+    assert (env.unwrapped.car.state.x, env.unwrapped.car.state.y) == first
     env.close()
     driver = CentreLineDriver(env_config=replace(TrackEnvConfig(), start_anywhere=True))
     eval_env = make_eval_env(driver, "meadow", EpisodeCap(max_laps=1))
