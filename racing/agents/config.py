@@ -37,6 +37,7 @@ class AgentConfig:
     batch_size: int = 512
     n_epochs: int = 10
     learning_rate: float = 3e-4
+    learning_rate_final: float | None = None  # anneal linearly to this by the last step; None: constant
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_range: float = 0.2
@@ -58,6 +59,7 @@ class AgentConfig:
     termination_penalty: float = 20.0  # reward subtracted when a training episode terminates
     episode_steps: int = 6000  # training episode step limit (5 simulated minutes at 20 Hz)
     start_anywhere: bool = False  # training episodes start at a random point of the lap, not the start line
+    start_speed_max_mps: float = 0.0  # training episodes start at a speed drawn up to this (see TrackEnvConfig)
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     # bookkeeping
     # the best checkpoint is chosen on the dev track and on procedural tracks outside the training pool
@@ -78,6 +80,11 @@ class AgentConfig:
                 raise ConfigError(f"{name} must be at least 1, not {getattr(self, name)}")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ConfigError(f"hidden_sizes must be positive layer widths, not {self.hidden_sizes}")
+        rates = [self.learning_rate] + ([] if self.learning_rate_final is None else [self.learning_rate_final])
+        if min(rates) <= 0.0:
+            raise ConfigError(f"learning rates must be positive, not {rates}")
+        if self.start_speed_max_mps < 0.0:
+            raise ConfigError(f"start_speed_max_mps must be at least 0, not {self.start_speed_max_mps}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
         if self.ray_features not in ("linear", "log"):
@@ -111,6 +118,7 @@ class AgentConfig:
         return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,
                               include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
                               termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere,
+                              start_speed_max_mps=self.start_speed_max_mps,
                               action_change_penalty=self.action_change_penalty)
 
     def to_dict(self) -> dict:

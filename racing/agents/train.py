@@ -19,6 +19,7 @@ from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from tqdm import tqdm
 
@@ -83,7 +84,9 @@ def make_train_vec_env(config: AgentConfig):
 def hyperparameters(config: AgentConfig) -> dict:
     """The algorithm's settings from ``config``: a resumed run (a fine-tune) takes them from its
     config, not from the checkpoint."""
-    common = dict(learning_rate=config.learning_rate, n_steps=config.n_steps, gamma=config.gamma,
+    learning_rate = (config.learning_rate if config.learning_rate_final is None
+                     else LinearSchedule(config.learning_rate, config.learning_rate_final, end_fraction=1.0))
+    common = dict(learning_rate=learning_rate, n_steps=config.n_steps, gamma=config.gamma,
                   gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, vf_coef=config.vf_coef,
                   max_grad_norm=config.max_grad_norm,
                   sde_sample_freq=config.sde_sample_freq if config.use_sde else -1)

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from racing.sim.car import Car, CarParams
+from racing.sim.car import GRAVITY_MPS2, Car, CarParams
 from racing.sim.client import BulletClient, direct_client
 from racing.sim.sensors import Camera, CameraConfig, Sonar, TrackLocator
 from racing.sim.sensors import ray_angles as resolve_ray_angles
@@ -70,6 +70,9 @@ class TrackEnvConfig:
     start_jitter_lateral_m: float = 1.0
     start_jitter_yaw_deg: float = 3.0
     start_speed_mps: float = 0.0
+    start_speed_max_mps: float = 0.0  # above start_speed_mps: the start speed is drawn up to this (training variety)
+    start_speed_grip_share: float = 0.8  # a drawn start speed is capped at this share of the grip of the turn ahead
+    start_speed_lookahead_m: float = 30.0  # how far ahead of the start that turn is looked for
     car: CarParams = field(default_factory=CarParams)
     world: WorldConfig = field(default_factory=WorldConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -105,7 +108,11 @@ class TrackEnv(gym.Env):
     At rest on the centre line, up to ``start_jitter_s_m`` past the start line, jittered across
     and in heading; with ``start_anywhere``, at a uniformly drawn point of the lap (for training:
     every corner gets met, not only those near the start line). ``reset(options=...)`` takes
-    ``start_s_m``, ``start_lateral_m`` and ``start_yaw_offset_rad``.
+    ``start_s_m``, ``start_lateral_m`` and ``start_yaw_offset_rad``. With ``start_speed_max_mps``
+    above ``start_speed_mps`` the start speed is drawn uniformly between them (for training: a car
+    that arrives fast at a turn), capped at ``sqrt(share * mu * g * R)`` for the tightest radius
+    ``R`` of the centre line within ``start_speed_lookahead_m``, so the car is never placed in a
+    turn it cannot hold; the option ``start_speed_mps`` sets it.
 
     ## Episode Termination
     Terminated when the car's footprint leaves the drivable surface (road and kerbs), when it
@@ -151,6 +158,8 @@ class TrackEnv(gym.Env):
         substeps = c.physics_hz / c.control_hz
         if c.control_hz <= 0 or abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
             raise ValueError(f"physics_hz ({c.physics_hz}) must be a positive multiple of control_hz ({c.control_hz})")
+        if not 0.0 < c.start_speed_grip_share <= 1.0:
+            raise ValueError(f"start_speed_grip_share must be in (0, 1], not {c.start_speed_grip_share}")
         self.observation_mode = observation
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": c.control_hz}
@@ -234,7 +243,7 @@ class TrackEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"start_s_m", "start_lateral_m", "start_yaw_offset_rad"}
+        unknown = set(options) - {"start_s_m", "start_lateral_m", "start_yaw_offset_rad", "start_speed_mps"}
         if unknown:
             raise ValueError(f"reset options: unknown keys {sorted(unknown)}")
         key, track = self._pick_track()
@@ -248,7 +257,8 @@ class TrackEnv(gym.Env):
         index = int(round((s0 % track.length_m) / track.length_m * track.n_points)) % track.n_points
         x, y = track.xy_m[index] + track.normal[index] * lateral
         tx, ty = track.tangent[index]
-        self.car.reset(float(x), float(y), math.atan2(ty, tx) + yaw_offset, c.start_speed_mps)
+        speed = options.get("start_speed_mps", self._draw_start_speed(track, index, rng))
+        self.car.reset(float(x), float(y), math.atan2(ty, tx) + yaw_offset, float(speed))
         self._pose = self._locator.reset(index, float(x), float(y), self.car.state.yaw)
         self._distance_m = 0.0
         self._last_action = np.zeros(self.action_space.shape)
@@ -259,6 +269,17 @@ class TrackEnv(gym.Env):
         self._checkpoint_time_s = 0.0
         obs, segmentation = self._observe()
         return obs, self._info(0.0, 0.0, None, None, segmentation)
+
+    def _draw_start_speed(self, track: Track, index: int, rng: np.random.Generator) -> float:
+        c = self.config
+        if c.start_speed_max_mps <= c.start_speed_mps:
+            return c.start_speed_mps
+        spacing_m = track.length_m / track.n_points
+        ahead = (index + np.arange(int(c.start_speed_lookahead_m / spacing_m) + 1)) % track.n_points
+        curvature = float(np.abs(track.curvature[ahead]).max())
+        grip_mps2 = c.start_speed_grip_share * c.car.tyre_grip * GRAVITY_MPS2
+        limit = math.sqrt(grip_mps2 / curvature) if curvature > 0 else math.inf
+        return min(float(rng.uniform(c.start_speed_mps, c.start_speed_max_mps)), max(limit, c.start_speed_mps))
 
     def step(self, action):
         steer, throttle, brake = self._controls(action)

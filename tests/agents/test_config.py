@@ -1,7 +1,7 @@
 import pytest
 
 from racing.agents.config import AgentConfig, ConfigError
-from racing.agents.train import check_train_tracks, track_sources_per_env
+from racing.agents.train import check_train_tracks, hyperparameters, track_sources_per_env
 
 
 def test_toml_round_trip_and_unknown_keys(tmp_path):
@@ -24,6 +24,8 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"hidden_sizes": []}, "hidden_sizes"),
     ({"train_tracks": [], "procedural": False}, "nothing to train on"),
     ({"procedural_style": "flowing+curvy"}, r"unknown style\(s\) \['curvy'\]"),
+    ({"learning_rate_final": 0.0}, "learning rates must be positive"),
+    ({"start_speed_max_mps": -1.0}, "start_speed_max_mps must be at least 0"),
 ])
 def test_bad_values_are_named(values, message):
     with pytest.raises(ConfigError, match=message):
@@ -49,3 +51,11 @@ def test_procedural_styles_take_the_pool_seeds_in_turn():
     assert pool == ["procedural:0", "procedural:circuit:1", "procedural:2", "procedural:circuit:3", "procedural:4"]
     mixed = AgentConfig(procedural=True, procedural_tracks=2, procedural_style="mixed").procedural_pool()
     assert mixed == ["procedural:0", "procedural:technical:1"]
+
+
+def test_learning_rate_anneals_linearly_when_a_final_rate_is_given():
+    constant = hyperparameters(AgentConfig(learning_rate=3e-4))["learning_rate"]
+    assert constant == 3e-4
+    schedule = hyperparameters(AgentConfig(learning_rate=3e-4, learning_rate_final=3e-5))["learning_rate"]
+    assert schedule(1.0) == pytest.approx(3e-4) and schedule(0.5) == pytest.approx(1.65e-4)
+    assert schedule(0.0) == pytest.approx(3e-5)

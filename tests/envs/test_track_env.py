@@ -212,6 +212,29 @@ def test_start_anywhere_draws_the_start_along_the_lap_and_evaluation_starts_at_t
     eval_env.close()
 
 
+def test_a_drawn_start_speed_stays_below_the_grip_of_the_turn_ahead():
+    config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=50.0)
+    env = TrackEnv(track="switchback", config=config)
+    speeds = []
+    for seed in range(60):
+        env.reset(seed=seed)
+        track, state = env.unwrapped.track, env.unwrapped.car.state
+        index = int(np.argmin(np.hypot(*(track.xy_m - (state.x, state.y)).T)))
+        ahead = (index + np.arange(int(config.start_speed_lookahead_m / (track.length_m / track.n_points)))) % track.n_points
+        grip_limit = np.sqrt(config.start_speed_grip_share * config.car.tyre_grip * 9.81
+                             / np.abs(track.curvature[ahead]).max())
+        assert 0.0 <= state.vx <= min(50.0, grip_limit) + 1e-6
+        speeds.append(state.vx)
+    assert max(speeds) > 30.0 and min(speeds) < 10.0  # drawn over the range, not pinned to one value
+    env.reset(seed=0, options={"start_speed_mps": 12.0})
+    assert env.unwrapped.car.state.vx == 12.0
+    env.close()
+    eval_env = make_eval_env(CentreLineDriver(env_config=config), "switchback", EpisodeCap(max_laps=1))
+    eval_env.reset(seed=0)
+    assert eval_env.unwrapped.car.state.vx == 0.0
+    eval_env.close()
+
+
 def test_action_change_penalty_is_a_reward_part():
     env = TrackEnv(track="meadow", config=TrackEnvConfig(action_change_penalty=0.5))
     env.reset(seed=0)
