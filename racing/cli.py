@@ -315,7 +315,9 @@ def collect(
     dev_tracks: str = typer.Option(None, "--dev-tracks", help="Dev tracks (default: the dev split)."),
     test_tracks: str = typer.Option(None, "--test-tracks", help="Test tracks (default: the test split)."),
     procedural: int = typer.Option(100, "--procedural", min=0,
-                                   help="Also train frames from this many procedural tracks (half technical)."),
+                                   help="Also train frames from this many procedural tracks, split among the styles."),
+    procedural_style: str = typer.Option("flowing+technical", "--procedural-style",
+                                         help="Styles of the procedural tracks, joined by '+'."),
     shard_rows: int = typer.Option(1_000, "--shard-rows", min=1, help="Frames per shard file."),
     seed: int = typer.Option(0, "--seed", help="Seed of every episode, perturbation and start pose."),
     workers: int = typer.Option(None, "--workers", min=1, help="Processes; the number of cores by default."),
@@ -335,10 +337,14 @@ def collect(
         teacher = SonarAgent.load(agent_path)
     except CheckpointError as err:
         _fail(str(err))
-    config = CollectConfig(train_tracks=_track_list(train_tracks, "train"), dev_tracks=_track_list(dev_tracks, "dev"),
-                           test_tracks=_track_list(test_tracks, "test"), procedural_tracks=procedural,
-                           train_frames=train_frames, dev_frames=dev_frames, test_frames=test_frames,
-                           shard_rows=shard_rows, seed=seed)
+    try:
+        config = CollectConfig(train_tracks=_track_list(train_tracks, "train"), dev_tracks=_track_list(dev_tracks, "dev"),
+                               test_tracks=_track_list(test_tracks, "test"), procedural_tracks=procedural,
+                               procedural_styles=tuple(procedural_style.split("+")),
+                               train_frames=train_frames, dev_frames=dev_frames, test_frames=test_frames,
+                               shard_rows=shard_rows, seed=seed)
+    except ValueError as err:
+        _fail(f"--procedural-style {procedural_style!r}: {err}")
     info = {"path": str(agent_path), "num_timesteps": teacher.metadata.get("num_timesteps"),
             "seed": teacher.metadata.get("seed")}
     try:

@@ -29,6 +29,7 @@ from racing.envs.track_env import TrackEnv, TrackEnvConfig
 from racing.envs.wrappers import FrameStack
 from racing.sim.sensors import ray_angles
 from racing.tracks.catalog import resolve_track
+from racing.tracks.generator import STYLE_NAMES
 from racing.perception.dataset import (FORMAT, FORMAT_VERSION, SPLITS, DatasetError, read_manifest, read_shard,
                                        shard_arrays_spec, write_manifest, write_shard)
 
@@ -50,7 +51,8 @@ class CollectConfig:
     train_tracks: tuple[str, ...] = ("sweepfield",)
     dev_tracks: tuple[str, ...] = ("meadow",)
     test_tracks: tuple[str, ...] = ("harbour", "switchback")
-    procedural_tracks: int = 100  # also train on procedural seeds 0..n/2-1, flowing and technical
+    procedural_tracks: int = 100  # also train on this many procedural tracks, split among the styles
+    procedural_styles: tuple[str, ...] = ("flowing", "technical")  # style k takes seeds 0, 1, … of its share
     train_frames: int = 30_000
     dev_frames: int = 3_000
     test_frames: int = 3_000
@@ -75,13 +77,19 @@ class CollectConfig:
             raise ValueError("shard_rows, record_every and max_episode_steps must be at least 1")
         if self.procedural_tracks < 0:
             raise ValueError(f"procedural_tracks must be non-negative, not {self.procedural_tracks}")
+        unknown = [style for style in self.procedural_styles if style not in STYLE_NAMES]
+        if not self.procedural_styles or unknown:
+            raise ValueError(f"procedural_styles: give one or more of {', '.join(STYLE_NAMES)}, not "
+                             f"{list(self.procedural_styles)}")
 
     def sources(self, split: str) -> list[str]:
         """The track sources episodes of ``split`` are drawn from."""
         if split == "train":
-            half = self.procedural_tracks // 2
-            pool = [f"procedural:{k}" for k in range(half)]
-            pool += [f"procedural:technical:{k}" for k in range(self.procedural_tracks - half)]
+            share = self.procedural_tracks // len(self.procedural_styles)
+            counts = [share] * (len(self.procedural_styles) - 1)
+            counts.append(self.procedural_tracks - sum(counts))
+            pool = [f"procedural:{k}" if style == "flowing" else f"procedural:{style}:{k}"
+                    for style, count in zip(self.procedural_styles, counts) for k in range(count)]
             return list(self.train_tracks) + pool
         return list(self.dev_tracks if split == "dev" else self.test_tracks)
 

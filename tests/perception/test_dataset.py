@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from dataclasses import replace
 
+from racing.perception.collect import CollectConfig
 from racing.perception.dataset import DatasetError, load_split, read_manifest
 from tests.perception.conftest import TINY, collect_tiny
 
@@ -69,3 +70,15 @@ def test_truncated_and_mismatched_shards_are_named(tiny_dataset, tmp_path):
 def test_held_out_tracks_cannot_be_training_data(tmp_path):
     with pytest.raises(DatasetError, match="'meadow' is a dev track"):
         collect_tiny(tmp_path, replace(TINY, train_tracks=("meadow",)))
+
+
+def test_procedural_frames_split_the_pool_among_the_styles():
+    default = CollectConfig(train_tracks=("sweepfield",), procedural_tracks=4)
+    assert default.sources("train") == ["sweepfield", "procedural:0", "procedural:1",
+                                        "procedural:technical:0", "procedural:technical:1"]
+    three = CollectConfig(train_tracks=(), procedural_tracks=7, procedural_styles=("flowing", "technical", "circuit"))
+    assert three.sources("train") == ["procedural:0", "procedural:1", "procedural:technical:0",
+                                      "procedural:technical:1", "procedural:circuit:0", "procedural:circuit:1",
+                                      "procedural:circuit:2"]
+    with pytest.raises(ValueError, match="procedural_styles"):
+        CollectConfig(procedural_styles=("curvy",))
