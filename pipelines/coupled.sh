@@ -12,5 +12,5 @@ racing train-coupled --agent models/sonar-agent/agent.zip --out runs/coupled --i
     --eval-tracks sweepfield,procedural:circuit:1000011,procedural:circuit:1000012,procedural:technical:1000010
 mkdir -p models/coupled
 cp runs/coupled/{agent.zip,perception.safetensors,history.json,rollout_distance.png} models/coupled/
-racing evaluate --driver sonar,pixels,coupled --weighting all --agent models/sonar-agent/agent.zip --tracks all \
+racing evaluate --driver sonar,pixels,coupled --agent models/sonar-agent/agent.zip --tracks all \
     --episodes 5 --seed 0 --json models/coupled/eval.json --plot models/coupled/eval.png

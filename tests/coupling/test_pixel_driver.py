@@ -12,7 +12,7 @@ from racing.perception.collect import CollectConfig, collect
 from racing.perception.dataset import load_split
 from racing.perception.train import predict
 
-TEST_ERROR_BOUND_M = 4.0  # mean |error| over rays on these test frames; the shipped CNN measures 1.95 m
+TEST_ERROR_BOUND_M = 4.0  # mean |error| over rays on these test frames; the shipped CNN measures 2.34 m
 
 
 def test_shipped_cnn_test_error_is_under_the_bound(tmp_path):
