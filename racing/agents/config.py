@@ -7,7 +7,7 @@ import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-from racing.envs.track_env import TrackEnvConfig
+from racing.envs.track_env import TrackEnvConfig, procedural_source
 from racing.tracks.generator import STYLE_NAMES
 
 ALGORITHMS = ("ppo", "a2c")
@@ -108,11 +108,7 @@ class AgentConfig:
         if not self.procedural:
             return []
         styles = self.procedural_styles()
-        sources = []
-        for k in range(self.procedural_tracks):
-            style = styles[k % len(styles)]
-            sources.append(f"procedural:{k}" if style == "flowing" else f"procedural:{style}:{k}")
-        return sources
+        return [procedural_source(styles[k % len(styles)], k) for k in range(self.procedural_tracks)]
 
     def env_config(self) -> TrackEnvConfig:
         return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,

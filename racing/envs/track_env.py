@@ -27,11 +27,15 @@ ACTIONS = ("steer_accel", "steer_throttle_brake")
 PROCEDURAL = "procedural"
 
 
+def procedural_source(style: str, seed: int) -> str:
+    """The track source of a generated track: ``procedural:SEED`` (flowing) or ``procedural:STYLE:SEED``."""
+    return f"{PROCEDURAL}:{seed}" if style == "flowing" else f"{PROCEDURAL}:{style}:{seed}"
+
+
 @functools.lru_cache(maxsize=512)
 def procedural_track(seed: int, style: str = "flowing") -> Track:
     """The procedural track of ``seed`` (cached: a training pool of seeds is built once)."""
-    name = f"{PROCEDURAL}:{seed}" if style == "flowing" else f"{PROCEDURAL}:{style}:{seed}"
-    return build_track(generate_track_spec(seed, style=style), name)
+    return build_track(generate_track_spec(seed, style=style), procedural_source(style, seed))
 
 
 def parse_procedural(source: str) -> tuple[str, int] | None:

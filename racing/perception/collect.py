@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 import racing
-from racing.envs.track_env import TrackEnv, TrackEnvConfig
+from racing.envs.track_env import TrackEnv, TrackEnvConfig, procedural_source
 from racing.envs.wrappers import FrameStack
 from racing.sim.sensors import ray_angles
 from racing.tracks.catalog import resolve_track
@@ -88,8 +88,8 @@ class CollectConfig:
             share = self.procedural_tracks // len(self.procedural_styles)
             counts = [share] * (len(self.procedural_styles) - 1)
             counts.append(self.procedural_tracks - sum(counts))
-            pool = [f"procedural:{k}" if style == "flowing" else f"procedural:{style}:{k}"
-                    for style, count in zip(self.procedural_styles, counts) for k in range(count)]
+            pool = [procedural_source(style, k) for style, count in zip(self.procedural_styles, counts)
+                    for k in range(count)]
             return list(self.train_tracks) + pool
         return list(self.dev_tracks if split == "dev" else self.test_tracks)
 
