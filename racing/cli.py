@@ -463,10 +463,15 @@ def train_coupled_command(
     batch_size: int = typer.Option(256, "--batch-size", min=1, help="Minibatch size."),
     agent_lr: float = typer.Option(3e-5, "--agent-lr", min=0.0, help="The agent's learning rate."),
     perception_lr: float = typer.Option(1e-5, "--perception-lr", min=0.0, help="The CNN's learning rate."),
+    supervised_weight: float = typer.Option(
+        0.0, "--supervised-weight", min=0.0,
+        help="Weight of the CNN's L2 loss to the true rays on the rollout frames, beside dL/dŷ (0: Eq. 2 alone)."),
     eval_tracks: str = typer.Option("sweepfield,procedural:1000000,procedural:technical:1000000", "--eval-tracks",
                                     help="Tracks the pair is scored on after every iteration (not dev or test)."),
     eval_seconds: float = typer.Option(1200.0, "--eval-seconds", min=1.0,
                                        help="Cap of each scoring episode in simulated seconds (and 1 lap)."),
+    eval_episodes: int = typer.Option(1, "--eval-episodes", min=1,
+                                      help="Scoring episodes per track (start poses jittered by seed)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the rollouts and minibatches."),
     threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
@@ -494,8 +499,9 @@ def train_coupled_command(
         _fail(str(err))
     config = CoupledConfig(iterations=iterations, n_envs=n_envs, rollout_steps=rollout_steps, n_epochs=epochs,
                            batch_size=batch_size, seed=seed, eval_tracks=scored_on, eval_max_sim_time_s=eval_seconds,
-                           agent=dc_replace(AgentUpdateConfig(), learning_rate=agent_lr),
-                           perception=dc_replace(PerceptionUpdateConfig(), learning_rate=perception_lr))
+                           eval_episodes=eval_episodes, agent=dc_replace(AgentUpdateConfig(), learning_rate=agent_lr),
+                           perception=dc_replace(PerceptionUpdateConfig(), learning_rate=perception_lr,
+                                                 supervised_weight=supervised_weight))
     try:
         result = train_coupled(agent or SHIPPED_AGENT, perception or shipped_perception(DEFAULT_WEIGHTING), out,
                                config, progress, log=typer.echo)

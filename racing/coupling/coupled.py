@@ -8,7 +8,9 @@ collect rollouts from pixels, then for each minibatch the paper's steps:
 3. its PPO policy loss is computed on ŷ, given as an input that requires grad;
 4. the agent updates its own parameters;
 5. ∂L_RL/∂ŷ crosses back (:class:`RaysGradient`);
-6. the CNN updates with the loss (∂L_RL/∂ŷ)·ŷ, the gradient held constant (Eq. 2);
+6. the CNN updates with the loss (∂L_RL/∂ŷ)·ŷ, the gradient held constant (Eq. 2), plus,
+   when ``perception.supervised_weight > 0``, the L2 loss to the true rays the simulator
+   measured on those frames (the states the pixel pipeline itself reaches);
 7. with learning rates that are separate options of the two sides.
 
 Iteration 0 is the plug-and-play pair, evaluated before any update. After every iteration the
@@ -127,9 +129,10 @@ def coupled_step(agent: AgentLearner, perception: PerceptionLearner, frames: np.
     update = agent.update(observations, actions, old_log_probs, advantages, returns)
     back = RaysGradient(update.observation_grad[:, :sent.shape[1]].contiguous())
     back.check_matches(sent)
-    grad_norm = perception.update(back.d_loss_d_rays)
+    true_rays = torch.as_tensor(measured[:, :sent.shape[1]], dtype=torch.float32)  # the simulator's, for the CNN
+    cnn = perception.update(back.d_loss_d_rays, true_rays)
     return {"policy_loss": update.policy_loss, "value_loss": update.value_loss, "approx_kl": update.approx_kl,
-            "cnn_grad_norm": grad_norm}
+            "cnn_grad_norm": cnn["grad_norm"], "cnn_mse": cnn["mse"]}
 
 
 def _advantages(rewards, values, dones_after, last_values, gamma, lam):

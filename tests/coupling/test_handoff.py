@@ -106,6 +106,41 @@ def test_handoff_gradient_equals_end_to_end_autograd_and_finite_differences(batc
     loss_at(directions[0], 0.0)
 
 
+def test_supervised_term_adds_the_l2_gradient_to_the_rays_to_the_handoff(batch):
+    frames, measured, advantages, returns = batch
+    measured = measured.copy()
+    measured[:, :19] = np.random.default_rng(3).uniform(0.0, 1.0, (len(frames), 19))  # the true rays
+    weight = 7.0
+    agent, perception = _sides()
+    perception.config = PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=float("inf"), supervised_weight=weight)
+    actions, old = _rollout(agent, perception, frames, measured)
+    params = list(perception.model.parameters())
+
+    stats = coupled_step(agent, perception, frames, measured, actions, old, advantages, returns)
+    handed_off = [p.grad.clone() for p in params]
+
+    rays = perception.model(torch.from_numpy(frames))
+    mse = ((rays - torch.as_tensor(measured[:, :19])) ** 2).mean()
+    loss = _end_to_end_loss(agent, perception, frames, measured, actions, old, advantages, returns) + weight * mse
+    for a, b in zip(handed_off, torch.autograd.grad(loss, params)):  # two terms summed: float32 rounding
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-7)
+    assert stats["cnn_mse"] == pytest.approx(float(mse), rel=1e-5)
+
+
+def test_supervised_term_needs_true_rays_and_a_non_negative_weight():
+    with pytest.raises(ValueError, match="supervised_weight must be non-negative"):
+        PerceptionUpdateConfig(supervised_weight=-1.0)
+    model = SonarNet(SonarNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64))
+    perception = PerceptionLearner(model, PerceptionUpdateConfig(supervised_weight=1.0))
+    frames = np.zeros((2, 3, 64, 64), dtype=np.uint8)
+    rays = perception.predict_for_update(frames)
+    with pytest.raises(ValueError, match="needs the true rays"):
+        perception.update(torch.zeros_like(rays))
+    perception.predict_for_update(frames)
+    with pytest.raises(ValueError, match=r"true rays of shape \(2, 18\)"):
+        perception.update(torch.zeros_like(rays), torch.zeros(2, 18))
+
+
 def test_each_side_updates_only_its_own_parameters(batch):
     frames, measured, advantages, returns = batch
     agent, perception = _sides()
