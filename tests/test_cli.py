@@ -150,12 +150,15 @@ def test_train_coupled_smoke_checkpoints_both_sides(tmp_path):
     out = tmp_path / "coupled"
     result = runner.invoke(app, ["train-coupled", "--out", str(out), "--iterations", "1", "--envs", "2",
                                  "--rollout-steps", "16", "--batch-size", "16", "--epochs", "1",
-                                 "--eval-tracks", "procedural:1000000", "--eval-seconds", "5", "--threads", "1",
-                                 "--no-progress"])
+                                 "--eval-tracks", "procedural:1000000", "--eval-seconds", "5", "--eval-episodes", "2",
+                                 "--supervised-weight", "10", "--threads", "1", "--no-progress"])
     assert result.exit_code == 0, result.output
     assert "iteration  0 (plug and play)" in result.output and "iteration  1:" in result.output
     history = json.loads((out / "history.json").read_text())
     assert [h["iteration"] for h in history] == [0, 1] and history[1]["steps"] == 32
+    assert 0.0 < history[1]["cnn_mse"] < 1.0
+    recorded = read_perception_metadata(out / "last" / "perception.safetensors")["coupled"]["config"]
+    assert recorded["perception"]["supervised_weight"] == 10.0 and recorded["eval_episodes"] == 2
     for directory in (out, out / "last"):
         SonarAgent.load(directory / "agent.zip")
         assert "coupled" in read_perception_metadata(directory / "perception.safetensors")
