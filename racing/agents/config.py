@@ -60,6 +60,7 @@ class AgentConfig:
     episode_steps: int = 6000  # training episode step limit (5 simulated minutes at 20 Hz)
     start_anywhere: bool = False  # training episodes start at a random point of the lap, not the start line
     start_speed_max_mps: float = 0.0  # training episodes start at a speed drawn up to this (see TrackEnvConfig)
+    start_braking_share: float = 0.0  # of start_anywhere starts, in the braking zone of a tight turn (TrackEnvConfig)
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     # bookkeeping
     # the best checkpoint is chosen on the dev track and on procedural tracks outside the training pool
@@ -85,6 +86,8 @@ class AgentConfig:
             raise ConfigError(f"learning rates must be positive, not {rates}")
         if self.start_speed_max_mps < 0.0:
             raise ConfigError(f"start_speed_max_mps must be at least 0, not {self.start_speed_max_mps}")
+        if not 0.0 <= self.start_braking_share <= 1.0:
+            raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
         if self.ray_features not in ("linear", "log"):
@@ -114,7 +117,7 @@ class AgentConfig:
         return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,
                               include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
                               termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere,
-                              start_speed_max_mps=self.start_speed_max_mps,
+                              start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
                               action_change_penalty=self.action_change_penalty)
 
     def to_dict(self) -> dict:

@@ -77,6 +77,9 @@ class TrackEnvConfig:
     start_speed_max_mps: float = 0.0  # above start_speed_mps: the start speed is drawn up to this (training variety)
     start_speed_grip_share: float = 0.8  # a drawn start speed is capped at this share of the grip of the turn ahead
     start_speed_lookahead_m: float = 30.0  # how far ahead of the start that turn is looked for
+    start_braking_share: float = 0.0  # with start_anywhere: this share of starts is in the braking zone of a tight turn
+    braking_zone_m: float = 250.0  # the stretch before a tight turn such starts are drawn from
+    tight_turn_radius_m: float = 25.0  # a centre-line radius below this makes a turn tight
     car: CarParams = field(default_factory=CarParams)
     world: WorldConfig = field(default_factory=WorldConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -116,7 +119,12 @@ class TrackEnv(gym.Env):
     above ``start_speed_mps`` the start speed is drawn uniformly between them (for training: a car
     that arrives fast at a turn), capped at ``sqrt(share * mu * g * R)`` for the tightest radius
     ``R`` of the centre line within ``start_speed_lookahead_m``, so the car is never placed in a
-    turn it cannot hold; the option ``start_speed_mps`` sets it.
+    turn it cannot hold; the option ``start_speed_mps`` sets it. With ``start_braking_share``, that
+    share of ``start_anywhere`` starts is drawn from the ``braking_zone_m`` before a turn tighter
+    than ``tight_turn_radius_m``, with the speed also capped at what braking at the same share of
+    the grip can bring down to each turn ahead in that zone, ``sqrt(share * mu * g * (R + 2 d))``
+    for a turn of radius ``R`` at ``d`` metres: every such start can be saved, by braking hard
+    (for training: the long straights into hairpins that a uniform start rarely meets at speed).
 
     ## Episode Termination
     Terminated when the car's footprint leaves the drivable surface (road and kerbs), when it
@@ -164,6 +172,11 @@ class TrackEnv(gym.Env):
             raise ValueError(f"physics_hz ({c.physics_hz}) must be a positive multiple of control_hz ({c.control_hz})")
         if not 0.0 < c.start_speed_grip_share <= 1.0:
             raise ValueError(f"start_speed_grip_share must be in (0, 1], not {c.start_speed_grip_share}")
+        if not 0.0 <= c.start_braking_share <= 1.0:
+            raise ValueError(f"start_braking_share must be in [0, 1], not {c.start_braking_share}")
+        if not (c.braking_zone_m > 0.0 and c.tight_turn_radius_m > 0.0):
+            raise ValueError(f"braking_zone_m ({c.braking_zone_m}) and tight_turn_radius_m ({c.tight_turn_radius_m}) "
+                             "must be positive")
         self.observation_mode = observation
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": c.control_hz}
@@ -171,6 +184,7 @@ class TrackEnv(gym.Env):
         self._dt = 1.0 / c.control_hz
         self.ray_angles_deg = resolve_ray_angles(c.ray_angles)
         self._tracks = self._track_sources(track)
+        self._braking_zones: dict[tuple, np.ndarray] = {}
         self._client: BulletClient | None = None
         self._world: TrackWorld | None = None
         self._world_key: str | None = None
@@ -254,14 +268,21 @@ class TrackEnv(gym.Env):
         self._load_world(key, track)
         c = self.config
         rng = self.np_random
-        s0 = options.get("start_s_m", float(rng.uniform(0.0, track.length_m if c.start_anywhere else c.start_jitter_s_m)))
+        braking_start = (c.start_anywhere and c.start_braking_share > 0.0 and "start_s_m" not in options
+                         and rng.uniform() < c.start_braking_share and bool(self._braking_zone(key, track).any()))
+        if braking_start:
+            zone = np.flatnonzero(self._braking_zone(key, track))
+            s0 = float(track.s_m[zone[rng.integers(len(zone))]])
+        else:
+            s0 = options.get("start_s_m",
+                             float(rng.uniform(0.0, track.length_m if c.start_anywhere else c.start_jitter_s_m)))
         lateral = options.get("start_lateral_m", float(rng.uniform(-c.start_jitter_lateral_m, c.start_jitter_lateral_m)))
         yaw_offset = options.get("start_yaw_offset_rad",
                                  math.radians(float(rng.uniform(-c.start_jitter_yaw_deg, c.start_jitter_yaw_deg))))
         index = int(round((s0 % track.length_m) / track.length_m * track.n_points)) % track.n_points
         x, y = track.xy_m[index] + track.normal[index] * lateral
         tx, ty = track.tangent[index]
-        speed = options.get("start_speed_mps", self._draw_start_speed(track, index, rng))
+        speed = options.get("start_speed_mps", self._draw_start_speed(track, index, rng, braking_start))
         self.car.reset(float(x), float(y), math.atan2(ty, tx) + yaw_offset, float(speed))
         self._pose = self._locator.reset(index, float(x), float(y), self.car.state.yaw)
         self._distance_m = 0.0
@@ -274,15 +295,34 @@ class TrackEnv(gym.Env):
         obs, segmentation = self._observe()
         return obs, self._info(0.0, 0.0, None, None, segmentation)
 
-    def _draw_start_speed(self, track: Track, index: int, rng: np.random.Generator) -> float:
+    def _braking_zone(self, key: str, track: Track) -> np.ndarray:
+        """Whether each centre-line point lies within ``braking_zone_m`` before a tight turn."""
+        c = self.config
+        cache_key = (key, c.braking_zone_m, c.tight_turn_radius_m)
+        if cache_key not in self._braking_zones:
+            tight = np.abs(track.curvature) > 1.0 / c.tight_turn_radius_m
+            spacing_m = track.length_m / track.n_points
+            zone = np.zeros(track.n_points, dtype=bool)
+            for k in range(1, int(c.braking_zone_m / spacing_m) + 1):
+                zone |= np.roll(tight, -k)  # a tight point k steps ahead
+            self._braking_zones[cache_key] = zone & ~tight
+        return self._braking_zones[cache_key]
+
+    def _draw_start_speed(self, track: Track, index: int, rng: np.random.Generator, braking_start: bool) -> float:
         c = self.config
         if c.start_speed_max_mps <= c.start_speed_mps:
             return c.start_speed_mps
         spacing_m = track.length_m / track.n_points
-        ahead = (index + np.arange(int(c.start_speed_lookahead_m / spacing_m) + 1)) % track.n_points
-        curvature = float(np.abs(track.curvature[ahead]).max())
         grip_mps2 = c.start_speed_grip_share * c.car.tyre_grip * GRAVITY_MPS2
-        limit = math.sqrt(grip_mps2 / curvature) if curvature > 0 else math.inf
+        lookahead_m = max(c.start_speed_lookahead_m, c.braking_zone_m) if braking_start else c.start_speed_lookahead_m
+        steps = np.arange(int(lookahead_m / spacing_m) + 1)
+        curvature = np.abs(track.curvature[(index + steps) % track.n_points])
+        if braking_start:  # brake at the same share of grip from d metres out: v² = a (R + 2 d)
+            radius_m = np.divide(1.0, curvature, out=np.full_like(curvature, np.inf), where=curvature > 0)
+            limit = math.sqrt(grip_mps2 * float(np.min(radius_m + 2.0 * steps * spacing_m)))
+        else:
+            peak = float(curvature.max())
+            limit = math.sqrt(grip_mps2 / peak) if peak > 0 else math.inf
         return min(float(rng.uniform(c.start_speed_mps, c.start_speed_max_mps)), max(limit, c.start_speed_mps))
 
     def step(self, action):

@@ -26,6 +26,7 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"procedural_style": "flowing+curvy"}, r"unknown style\(s\) \['curvy'\]"),
     ({"learning_rate_final": 0.0}, "learning rates must be positive"),
     ({"start_speed_max_mps": -1.0}, "start_speed_max_mps must be at least 0"),
+    ({"start_braking_share": 1.5}, "start_braking_share must be in \\[0, 1\\]"),
 ])
 def test_bad_values_are_named(values, message):
     with pytest.raises(ConfigError, match=message):

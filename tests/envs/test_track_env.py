@@ -235,6 +235,28 @@ def test_a_drawn_start_speed_stays_below_the_grip_of_the_turn_ahead():
     eval_env.close()
 
 
+def test_braking_zone_starts_can_all_be_saved_by_braking_hard():
+    config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=60.0, start_braking_share=1.0)
+    env = TrackEnv(track="procedural:circuit:7", config=config)
+    speeds = []
+    for seed in range(30):
+        obs, info = env.reset(seed=seed)
+        track, state = env.unwrapped.track, env.unwrapped.car.state
+        tight = np.abs(track.curvature) > 1.0 / config.tight_turn_radius_m
+        spacing_m = track.length_m / track.n_points
+        index = int(np.argmin(np.hypot(*(track.xy_m - (state.x, state.y)).T)))
+        ahead = tight[(index + np.arange(1, int(config.braking_zone_m / spacing_m) + 1)) % track.n_points]
+        assert ahead.any() and not tight[index], seed  # in the braking zone of a tight turn
+        speeds.append(state.vx)
+        for _ in range(400):  # brake hard to a crawl along the centre line: it must make the turn
+            obs, reward, terminated, truncated, info = env.step(centre_line_action(info, target_speed_mps=8.0))
+            assert not terminated, (seed, info["termination"])
+    assert max(speeds) > 40.0  # fast starts are drawn, not only slow ones
+    env.close()
+    with pytest.raises(ValueError, match="start_braking_share must be in"):
+        TrackEnv(track="meadow", config=TrackEnvConfig(start_braking_share=1.5))
+
+
 def test_action_change_penalty_is_a_reward_part():
     env = TrackEnv(track="meadow", config=TrackEnvConfig(action_change_penalty=0.5))
     env.reset(seed=0)
