@@ -1,16 +1,16 @@
 #!/usr/bin/env bash
 # Recipe of models/coupled: start from the shipped sonar agent and the shipped (gradient-weighted)
-# CNN, retrain both from pixels with the hand-off of dL/dŷ (10 iterations), ship the pair that
-# scored best on training-side tracks (Sweepfield and held-out procedural tracks on which plug and
-# play falls short of the true sonar), and evaluate it beside plug and play (the same agent with
-# each shipped CNN) and the true sonar on every track.
+# CNN, retrain both from pixels with the hand-off of dL/dŷ (10 iterations of 8 envs x 1,024
+# steps), ship the pair that scored best on training-side tracks (Sweepfield and held-out
+# procedural tracks on which plug and play falls short of the true sonar), and evaluate it on
+# every track with the seeds of the plug-and-play evaluation in models/perception-gradient/eval.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-racing train-coupled --agent models/sonar-agent/agent.zip --out runs/coupled --iterations 10 --seed 0 \
-    --agent-lr 3e-5 --perception-lr 1e-5 --threads 1 \
+racing train-coupled --agent models/sonar-agent/agent.zip --out runs/coupled --iterations 10 --rollout-steps 1024 \
+    --seed 0 --agent-lr 1e-4 --perception-lr 1e-5 --threads 1 \
     --eval-tracks sweepfield,procedural:circuit:1000011,procedural:circuit:1000012,procedural:technical:1000010
 mkdir -p models/coupled
 cp runs/coupled/{agent.zip,perception.safetensors,history.json,rollout_distance.png} models/coupled/
-racing evaluate --driver sonar,pixels,coupled --agent models/sonar-agent/agent.zip --tracks all \
-    --episodes 5 --seed 0 --json models/coupled/eval.json --plot models/coupled/eval.png
+racing evaluate --driver coupled --tracks all --episodes 5 --seed 0 --json models/coupled/eval.json \
+    --plot models/coupled/eval.png

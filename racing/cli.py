@@ -458,10 +458,10 @@ def train_coupled_command(
     out: Path = typer.Option(Path("runs/coupled"), "--out", help="Output directory (best pair at the top, last/)."),
     iterations: int = typer.Option(10, "--iterations", min=1, help="Rollout-and-update iterations."),
     n_envs: int = typer.Option(8, "--envs", min=1, help="Rollout envs (the agent's training tracks)."),
-    rollout_steps: int = typer.Option(256, "--rollout-steps", min=1, help="Steps per env and iteration."),
+    rollout_steps: int = typer.Option(1024, "--rollout-steps", min=1, help="Steps per env and iteration."),
     epochs: int = typer.Option(2, "--epochs", min=1, help="Passes over each rollout."),
     batch_size: int = typer.Option(256, "--batch-size", min=1, help="Minibatch size."),
-    agent_lr: float = typer.Option(3e-5, "--agent-lr", min=0.0, help="The agent's learning rate."),
+    agent_lr: float = typer.Option(1e-4, "--agent-lr", min=0.0, help="The agent's learning rate."),
     perception_lr: float = typer.Option(1e-5, "--perception-lr", min=0.0, help="The CNN's learning rate."),
     supervised_weight: float = typer.Option(
         0.0, "--supervised-weight", min=0.0,

@@ -22,7 +22,7 @@ from racing.agents.policy import SonarAgent
 
 @dataclass(frozen=True)
 class AgentUpdateConfig:
-    learning_rate: float = 3e-5  # the agent's own, separate from the CNN's
+    learning_rate: float = 1e-4  # the agent's own, separate from the CNN's
     clip_range: float = 0.2
     vf_coef: float = 0.5
     ent_coef: float = 0.0

@@ -50,7 +50,7 @@ SHIPPED_COUPLED = Path(__file__).resolve().parents[2] / "models" / "coupled"  # 
 class CoupledConfig:
     iterations: int = 10
     n_envs: int = 8  # on the agent's own training tracks and procedural pool
-    rollout_steps: int = 256  # per env and iteration
+    rollout_steps: int = 1024  # per env and iteration
     n_epochs: int = 2  # passes over each rollout
     batch_size: int = 256
     episode_steps: int = 6_000  # control steps before an episode is truncated
