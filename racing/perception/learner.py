@@ -3,14 +3,14 @@
 It never sees the agent. It predicts rays from frames, and it is handed back a gradient
 ``g = ∂L_RL/∂ŷ`` for those predictions; it then minimises ``Σ g · ŷ`` with ``g`` held
 constant (the paper's Eq. 2), which gives its parameters exactly ``∂L_RL/∂θ = g · ∂ŷ/∂θ``.
+Batch-norm statistics stay frozen (eval mode), so the rays it predicts for a batch are the
+same in the rollout, in the agent's loss and in its own update.
 
 Optionally (``supervised_weight > 0``) it also minimises ``w · mean((ŷ − y)²)`` against the true
 rays ``y`` the simulator measured for the same frames: the rollouts are driven from pixels, so
 these are the states the pixel pipeline itself reaches (as in DAgger), which the offline
 dataset, driven by the sonar agent, under-samples. The true rays come from the environment,
 not from the agent.
-Batch-norm statistics stay frozen (eval mode), so the rays it predicts for a batch are the
-same in the rollout, in the agent's loss and in its own update.
 """
 
 from __future__ import annotations
