@@ -184,7 +184,7 @@ class TrackEnv(gym.Env):
         self._dt = 1.0 / c.control_hz
         self.ray_angles_deg = resolve_ray_angles(c.ray_angles)
         self._tracks = self._track_sources(track)
-        self._braking_zones: dict[tuple, np.ndarray] = {}
+        self._braking_zones: dict[str, np.ndarray] = {}  # per track: centre-line indices of braking zones
         self._client: BulletClient | None = None
         self._world: TrackWorld | None = None
         self._world_key: str | None = None
@@ -269,9 +269,9 @@ class TrackEnv(gym.Env):
         c = self.config
         rng = self.np_random
         braking_start = (c.start_anywhere and c.start_braking_share > 0.0 and "start_s_m" not in options
-                         and rng.uniform() < c.start_braking_share and bool(self._braking_zone(key, track).any()))
+                         and rng.uniform() < c.start_braking_share and len(self._braking_zone(key, track)) > 0)
         if braking_start:
-            zone = np.flatnonzero(self._braking_zone(key, track))
+            zone = self._braking_zone(key, track)
             s0 = float(track.s_m[zone[rng.integers(len(zone))]])
         else:
             s0 = options.get("start_s_m",
@@ -296,17 +296,16 @@ class TrackEnv(gym.Env):
         return obs, self._info(0.0, 0.0, None, None, segmentation)
 
     def _braking_zone(self, key: str, track: Track) -> np.ndarray:
-        """Whether each centre-line point lies within ``braking_zone_m`` before a tight turn."""
-        c = self.config
-        cache_key = (key, c.braking_zone_m, c.tight_turn_radius_m)
-        if cache_key not in self._braking_zones:
+        """Indices of the centre-line points within ``braking_zone_m`` before a tight turn."""
+        if key not in self._braking_zones:
+            c = self.config
             tight = np.abs(track.curvature) > 1.0 / c.tight_turn_radius_m
             spacing_m = track.length_m / track.n_points
             zone = np.zeros(track.n_points, dtype=bool)
             for k in range(1, int(c.braking_zone_m / spacing_m) + 1):
                 zone |= np.roll(tight, -k)  # a tight point k steps ahead
-            self._braking_zones[cache_key] = zone & ~tight
-        return self._braking_zones[cache_key]
+            self._braking_zones[key] = np.flatnonzero(zone & ~tight)
+        return self._braking_zones[key]
 
     def _draw_start_speed(self, track: Track, index: int, rng: np.random.Generator, braking_start: bool) -> float:
         c = self.config
