@@ -69,6 +69,7 @@ class AgentConfig:
     eval_episodes: int = 3
     eval_max_laps: int = 2
     checkpoint_every_steps: int = 100_000
+    keep_eval_checkpoints: bool = False  # also keep each evaluated policy as evaluated/step-N.zip (for later selection)
     torch_threads: int = 1  # the small MLP updates fastest on one thread; envs step in this process anyway
 
     def __post_init__(self) -> None:

@@ -3,7 +3,8 @@
 Envs step in this one process (``DummyVecEnv``): on 2 cores that beat subprocesses. Training logs
 to TensorBoard and CSV under ``out_dir/logs``, evaluates on the dev track every
 ``eval_every_steps`` and keeps ``best.zip`` (highest mean dev distance, ties to the faster), and
-writes ``last.zip`` every ``checkpoint_every_steps`` and at the end.
+writes ``last.zip`` every ``checkpoint_every_steps`` and at the end (with ``keep_eval_checkpoints``,
+also every evaluated policy as ``evaluated/step-N.zip``).
 """
 
 from __future__ import annotations
@@ -169,6 +170,9 @@ class TrainingMonitor(BaseCallback):
         if improved:
             self.best = score
             self.save("best.zip", dev_eval)
+        if c.keep_eval_checkpoints:
+            (self.out_dir / "evaluated").mkdir(exist_ok=True)
+            self.save(f"evaluated/step-{self.num_timesteps:09d}.zip", dev_eval)
         tqdm.write(f"step {self.num_timesteps:>9,}  eval: mean {mean_m:7.0f} m, "
                    f"min {np.min(distances):7.0f} m, {sim_time_s:5.0f} s{'  (best)' if improved else ''}")
 

@@ -14,7 +14,7 @@ from racing.agents.train import TrainingDiverged, train_agent
 
 SMOKE = AgentConfig(total_steps=2048, n_envs=2, n_steps=256, batch_size=256, n_epochs=2, procedural=True,
                     procedural_tracks=2, eval_every_steps=1024, checkpoint_every_steps=1024, eval_episodes=1,
-                    eval_max_laps=1, seed=3)
+                    eval_max_laps=1, seed=3, keep_eval_checkpoints=True)
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +33,9 @@ def test_smoke_training_writes_self_describing_checkpoints(trained):
     assert meta["env"]["observation"] == "sonar" and len(meta["env"]["ray_angles_deg"]) == 19
     assert meta["observation_space"]["shape"] == [21] and meta["action_space"]["shape"] == [2]
     assert "dev_eval" in read_metadata(result.best_path)
+    kept = sorted(p.name for p in (out / "evaluated").iterdir())
+    assert kept == ["step-000001024.zip", "step-000002048.zip"]
+    assert read_metadata(out / "evaluated" / kept[0])["dev_eval"]["at_step"] == 1024
     assert (out / "logs" / "progress.csv").read_text().startswith(("rollout", "time", "train", "dev"))
     assert list((out / "logs").glob("events.out.tfevents.*"))
     assert not list(out.glob(".*.tmp"))
