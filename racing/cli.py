@@ -191,6 +191,54 @@ def train_agent_command(
                f"last checkpoint {result.last_path}{best}")
 
 
+@app.command("select-agent")
+def select_agent_command(
+    checkpoints: list[Path] = typer.Argument(..., help="Agent checkpoints to compare, e.g. OUT/evaluated/*.zip."),
+    tracks: str = typer.Option(..., "--tracks", help="Selection tracks (train or dev split, or procedural; "
+                                                     "never test), comma-separated as for evaluate."),
+    episodes: int = typer.Option(1, "--episodes", min=1, help="Episodes per track (seeded start jitter)."),
+    seed: int = typer.Option(0, "--seed", help="Episode k of every track uses seed + k."),
+    max_laps: int = typer.Option(1, "--max-laps", min=1, help="Episode cap in laps."),
+    workers: int = typer.Option(None, "--workers", min=1, help="Processes; the number of cores by default."),
+    out: Path = typer.Option(None, "--out", help="Copy the best checkpoint here (atomically)."),
+    json_out: Path = typer.Option(None, "--json", help="Write every checkpoint's score as JSON."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Score agent checkpoints on selection tracks and keep the best (highest mean distance)."""
+    import json
+
+    from racing.agents.checkpoint import CheckpointError, copy_checkpoint
+    from racing.agents.select import best_checkpoint, score_checkpoints
+    from racing.evaluation.rollout import EpisodeCap
+    from racing.tracks.io import atomic_write_text
+
+    try:
+        sources = parse_tracks(tracks)
+        held_out = [s for s in sources if not s.startswith("procedural:") and resolve_track(s).split == "test"]
+        if held_out:
+            raise TrackError(", ".join(held_out), "a test track cannot select a checkpoint (it must stay held out)")
+        scores = score_checkpoints(checkpoints, sources, episodes, seed, EpisodeCap(max_laps=max_laps), workers,
+                                   progress)
+    except (TrackError, CheckpointError) as err:
+        _fail(str(err))
+    best = best_checkpoint(scores)
+    typer.echo(f"{'checkpoint':<48} {'steps':>10} {'mean m':>8} {'min m':>8} {'lapped':>7}")
+    for s in scores:
+        mark = "  (best)" if s is best else ""
+        typer.echo(f"{str(s.path):<48} {s.num_timesteps:>10,} {s.mean_m:>8.0f} {s.min_m:>8.0f} "
+                   f"{s.tracks_lapped:>3}/{s.tracks:<3}{mark}")
+    if json_out is not None:
+        document = {"tracks": sources, "episodes": episodes, "seed": seed, "max_laps": max_laps,
+                    "best": str(best.path),
+                    "checkpoints": [{"path": str(s.path), "num_timesteps": s.num_timesteps, "mean_m": s.mean_m,
+                                     "min_m": s.min_m, "tracks_lapped": s.tracks_lapped} for s in scores]}
+        atomic_write_text(json_out, json.dumps(document, indent=1) + "\n")
+        typer.echo(f"wrote {json_out}")
+    if out is not None:
+        copy_checkpoint(best.path, out)
+        typer.echo(f"copied {best.path} to {out}")
+
+
 def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, weighting: str | None) -> dict:
     """label → a picklable factory of the driver, for each ``--driver`` (and each pixels weighting)."""
     from functools import partial

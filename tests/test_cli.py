@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 from typer.testing import CliRunner
 
@@ -79,6 +80,27 @@ def test_train_agent_then_evaluate_it(tmp_path, circle_track_file):
     assert "circle" in result.output and "min m" in result.output
     row = json.loads(report.read_text())["tracks"][0]
     assert row["track"] == "circle" and row["episodes"] == 2 and row["min_m"] <= row["mean_m"] <= row["max_m"]
+
+
+def test_select_agent_keeps_the_checkpoint_that_drives_furthest(tmp_path, circle_track_file):
+    from racing.agents.policy import SHIPPED_AGENT
+
+    config = tmp_path / "agent.toml"
+    config.write_text("total_steps = 512\nn_envs = 2\nn_steps = 256\nbatch_size = 256\nn_epochs = 1\n")
+    assert runner.invoke(app, ["train-agent", "--config", str(config), "--out", str(tmp_path / "run"),
+                               "--no-progress"]).exit_code == 0
+    untrained, chosen, report = tmp_path / "run" / "last.zip", tmp_path / "chosen.zip", tmp_path / "select.json"
+    result = runner.invoke(app, ["select-agent", str(untrained), str(SHIPPED_AGENT), "--tracks", str(circle_track_file),
+                                 "--episodes", "2", "--workers", "1", "--out", str(chosen), "--json", str(report),
+                                 "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert chosen.read_bytes() == SHIPPED_AGENT.read_bytes()
+    scores = {Path(c["path"]).name: c for c in json.loads(report.read_text())["checkpoints"]}
+    assert scores["agent.zip"]["mean_m"] > scores["last.zip"]["mean_m"] and scores["agent.zip"]["tracks_lapped"] == 1
+    result = runner.invoke(app, ["select-agent", str(SHIPPED_AGENT), "--tracks", "switchback"])
+    assert result.exit_code == 2 and "test track cannot select" in result.output
+    result = runner.invoke(app, ["select-agent", str(tmp_path / "missing.zip"), "--tracks", "meadow"])
+    assert result.exit_code == 2 and "missing.zip: no such checkpoint" in result.output
 
 
 def test_train_agent_rejects_bad_config_and_held_out_tracks(tmp_path):

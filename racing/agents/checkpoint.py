@@ -105,6 +105,23 @@ def read_metadata(path: str | Path) -> dict:
     return metadata
 
 
+def copy_checkpoint(source: str | Path, destination: str | Path) -> Path:
+    """Copy a checkpoint (checked first) to ``destination`` atomically: temp file, then rename."""
+    read_metadata(source)
+    destination = Path(destination)
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=destination.parent, prefix=f".{destination.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(Path(source).read_bytes())
+        os.chmod(tmp, 0o644)  # mkstemp makes files private
+        os.replace(tmp, destination)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return destination
+
+
 def read_policy_state(path: str | Path) -> dict[str, torch.Tensor]:
     """The policy's weights, read with ``torch.load(weights_only=True)``: no pickled code runs."""
     path = Path(path)

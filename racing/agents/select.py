@@ -1,0 +1,56 @@
+"""Choose among an agent's checkpoints by roll-out distance on selection tracks.
+
+Training keeps the best policy on its few ``eval_tracks``; with ``keep_eval_checkpoints`` it keeps
+every evaluated policy, and :func:`score_checkpoints` compares them again on more tracks, so the
+choice rests on more corners than a training-time evaluation can afford to drive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from racing.agents.checkpoint import read_metadata
+from racing.agents.policy import SonarAgent
+from racing.evaluation.rollout import EpisodeCap, evaluate
+
+
+@dataclass(frozen=True)
+class CheckpointScore:
+    path: Path
+    num_timesteps: int
+    mean_m: float  # over every episode on every selection track
+    min_m: float
+    tracks_lapped: int  # selection tracks with at least one full lap
+    tracks: int
+
+    @property
+    def key(self) -> tuple[float, float]:
+        """Higher is better: the mean distance, ties to the higher minimum."""
+        return self.mean_m, self.min_m
+
+
+def score_checkpoints(paths: Sequence[str | Path], tracks: Sequence[str], episodes: int, seed: int = 0,
+                      cap: EpisodeCap = EpisodeCap(max_laps=1), workers: int | None = None,
+                      progress: bool = True) -> list[CheckpointScore]:
+    """Every checkpoint driven ``episodes`` times on each of ``tracks`` (the same seeds for all)."""
+    scores = []
+    for path in paths:
+        steps = int(read_metadata(path)["num_timesteps"])
+        results = evaluate(partial(SonarAgent.load, Path(path)), list(tracks), episodes, seed, cap, workers, progress)
+        distances = np.array([r.distance_m for r in results])
+        lapped = {r.track for r in results if r.laps >= 1}
+        scores.append(CheckpointScore(Path(path), steps, round(float(distances.mean()), 1),
+                                      round(float(distances.min()), 1), len(lapped), len(tracks)))
+    return scores
+
+
+def best_checkpoint(scores: Sequence[CheckpointScore]) -> CheckpointScore:
+    """The highest-scoring checkpoint; among equals, the earliest (fewest steps)."""
+    if not scores:
+        raise ValueError("no checkpoints to choose from")
+    return max(scores, key=lambda s: (s.key, -s.num_timesteps))
