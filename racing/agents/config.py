@@ -20,7 +20,7 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class AgentConfig:
     """How to train a sonar agent. ``n_steps`` is per env and rollout; A2C ignores the PPO-only
-    ``batch_size``, ``n_epochs`` and ``clip_range``."""
+    ``batch_size``, ``n_epochs``, ``clip_range`` and ``target_kl``."""
 
     algorithm: str = "ppo"
     total_steps: int = 3_000_000  # env steps over all envs
@@ -41,6 +41,7 @@ class AgentConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_range: float = 0.2
+    target_kl: float | None = None  # PPO: end a rollout's epochs early once the approximate KL passes 1.5x this
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
@@ -85,6 +86,8 @@ class AgentConfig:
         rates = [self.learning_rate] + ([] if self.learning_rate_final is None else [self.learning_rate_final])
         if min(rates) <= 0.0:
             raise ConfigError(f"learning rates must be positive, not {rates}")
+        if self.target_kl is not None and self.target_kl <= 0.0:
+            raise ConfigError(f"target_kl must be positive or absent, not {self.target_kl}")
         if self.start_speed_max_mps < 0.0:
             raise ConfigError(f"start_speed_max_mps must be at least 0, not {self.start_speed_max_mps}")
         if not 0.0 <= self.start_braking_share <= 1.0:

@@ -92,7 +92,8 @@ def hyperparameters(config: AgentConfig) -> dict:
                   max_grad_norm=config.max_grad_norm,
                   sde_sample_freq=config.sde_sample_freq if config.use_sde else -1)
     if config.algorithm == "ppo":
-        common.update(batch_size=config.batch_size, n_epochs=config.n_epochs, clip_range=config.clip_range)
+        common.update(batch_size=config.batch_size, n_epochs=config.n_epochs, clip_range=config.clip_range,
+                      target_kl=config.target_kl)
     return common
 
 

@@ -27,6 +27,7 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"learning_rate_final": 0.0}, "learning rates must be positive"),
     ({"start_speed_max_mps": -1.0}, "start_speed_max_mps must be at least 0"),
     ({"start_braking_share": 1.5}, "start_braking_share must be in \\[0, 1\\]"),
+    ({"target_kl": 0.0}, "target_kl must be positive or absent"),
 ])
 def test_bad_values_are_named(values, message):
     with pytest.raises(ConfigError, match=message):
@@ -60,3 +61,9 @@ def test_learning_rate_anneals_linearly_when_a_final_rate_is_given():
     schedule = hyperparameters(AgentConfig(learning_rate=3e-4, learning_rate_final=3e-5))["learning_rate"]
     assert schedule(1.0) == pytest.approx(3e-4) and schedule(0.5) == pytest.approx(1.65e-4)
     assert schedule(0.0) == pytest.approx(3e-5)
+
+
+def test_target_kl_reaches_ppo_and_stays_off_by_default():
+    assert hyperparameters(AgentConfig())["target_kl"] is None
+    assert hyperparameters(AgentConfig(target_kl=0.01))["target_kl"] == 0.01
+    assert "target_kl" not in hyperparameters(AgentConfig(algorithm="a2c", target_kl=0.01))
