@@ -124,7 +124,7 @@ def test_supervised_term_adds_the_l2_gradient_to_the_rays_to_the_handoff(batch):
     loss = _end_to_end_loss(agent, perception, frames, measured, actions, old, advantages, returns) + weight * mse
     for a, b in zip(handed_off, torch.autograd.grad(loss, params)):  # two terms summed: float32 rounding
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-7)
-    assert stats["cnn_mse"] == pytest.approx(float(mse), rel=1e-5)
+    assert stats["cnn_mse"] == pytest.approx(mse.item(), rel=1e-5)
 
 
 def test_supervised_term_needs_true_rays_and_a_non_negative_weight():
