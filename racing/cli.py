@@ -239,12 +239,13 @@ def select_agent_command(
         typer.echo(f"copied {best.path} to {out}")
 
 
-def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, weighting: str | None) -> dict:
-    """label → a picklable factory of the driver, for each ``--driver`` (and each pixels weighting)."""
+def _driver_factories(drivers: str, agent: Path | None, perception: Path | None, weighting: str | None) -> dict:
+    """label → a picklable factory of the driver, for each ``--driver`` (and each pixels weighting).
+    Without ``agent``, sonar is the shipped agent and pixels the agent of the shipped CNNs."""
     from functools import partial
 
-    from racing.agents.policy import SonarAgent
-    from racing.coupling.pixel_driver import PixelDriver
+    from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
     from racing.coupling.coupled import SHIPPED_COUPLED
     from racing.perception.checkpoint import DEFAULT_WEIGHTING, shipped_perception
     from racing.perception.weighting import WEIGHTINGS
@@ -266,6 +267,7 @@ def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, w
         if bad or not weightings:
             _fail(f"--weighting: unknown weighting {', '.join(map(repr, bad)) or repr(weighting)}; choose from "
                   f"{', '.join(WEIGHTINGS)} or all")
+    agent_path, pixel_agent_path = agent or SHIPPED_AGENT, agent or PIXEL_PIPELINE_AGENT
     factories = {}
     for name in dict.fromkeys(names):
         if name == "sonar":
@@ -274,10 +276,10 @@ def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, w
             factories["coupled"] = partial(PixelDriver.load, SHIPPED_COUPLED / "agent.zip",
                                            SHIPPED_COUPLED / "perception.safetensors")
         elif perception is not None:
-            factories["pixels"] = partial(PixelDriver.load, agent_path, perception)
+            factories["pixels"] = partial(PixelDriver.load, pixel_agent_path, perception)
         else:
             for w in weightings:
-                factories[f"pixels:{w}"] = partial(PixelDriver.load, agent_path, shipped_perception(w))
+                factories[f"pixels:{w}"] = partial(PixelDriver.load, pixel_agent_path, shipped_perception(w))
     return factories
 
 
@@ -285,7 +287,8 @@ def _driver_factories(drivers: str, agent_path: Path, perception: Path | None, w
 def evaluate(
     driver: str = typer.Option("sonar", "--driver",
                                help=f"Who drives, comma-separated for side-by-side rows: {', '.join(DRIVERS)}."),
-    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint; the shipped agent by default."),
+    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for sonar and pixels; by default the "
+                                                     "shipped agent (sonar) and the shipped CNNs' agent (pixels)."),
     perception: Path = typer.Option(None, "--perception", help="pixels: a CNN checkpoint instead of a shipped one."),
     weighting: str = typer.Option(None, "--weighting",
                                   help="pixels: the shipped CNN of this loss weighting (uniform, heuristic, gradient; "
@@ -305,14 +308,14 @@ def evaluate(
     """Roll-out distance of drivers on tracks, like the paper's Table 1 (held-out tracks by default)."""
     from racing.agents.checkpoint import CheckpointError
     from racing.agents.policy import SHIPPED_AGENT
+    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
     from racing.evaluation.report import format_table, plot_distances, side_by_side, summarise, write_json
     from racing.evaluation.rollout import EpisodeCap
     from racing.evaluation.rollout import evaluate as run_evaluation
     from racing.evaluation.video import record_video
     from racing.perception.checkpoint import PerceptionCheckpointError
 
-    agent_path = agent or SHIPPED_AGENT
-    factories = _driver_factories(driver, agent_path, perception, weighting)
+    factories = _driver_factories(driver, agent, perception, weighting)
     try:
         sources = parse_tracks(tracks)
         for factory in factories.values():
@@ -328,7 +331,8 @@ def evaluate(
     rows = side_by_side([row for label, found in results.items() for row in summarise(found, label)])
     typer.echo(format_table(rows, cap))
     if json_out is not None:
-        meta = {"drivers": list(factories), "agent": str(agent_path), "seed": seed,
+        meta = {"drivers": list(factories), "agent": str(agent or SHIPPED_AGENT),
+                "pixels_agent": str(agent or PIXEL_PIPELINE_AGENT), "seed": seed,
                 "perception": str(perception) if perception is not None else None}
         write_json(json_out, rows, results, cap, meta)
         typer.echo(f"wrote {json_out}")
@@ -457,7 +461,7 @@ def train_perception_command(
 @app.command("bench-pixels")
 def bench_pixels(
     perception: Path = typer.Option(None, "--perception", help="A CNN checkpoint; the shipped default by default."),
-    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint; the shipped agent by default."),
+    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint; the shipped CNNs' agent by default."),
     steps: int = typer.Option(3_000, "--steps", min=100, help="Pixel-pipeline env steps (resets included)."),
     repeats: int = typer.Option(200, "--repeats", min=3, help="Timed forward passes per batch size (median)."),
     track: str = typer.Option("meadow", "--track", help="Track to drive."),
@@ -469,16 +473,15 @@ def bench_pixels(
     import torch
 
     from racing.agents.checkpoint import CheckpointError
-    from racing.agents.policy import SHIPPED_AGENT
     from racing.bench import pinned_to_one_core
     from racing.coupling.bench import bench_inference, bench_pipeline, peak_rss_mb
-    from racing.coupling.pixel_driver import PixelDriver
+    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
     from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
 
     before_mb = peak_rss_mb()
     perception = perception or shipped_perception(DEFAULT_WEIGHTING)
     try:
-        driver = PixelDriver.load(agent or SHIPPED_AGENT, perception)
+        driver = PixelDriver.load(agent or PIXEL_PIPELINE_AGENT, perception)
         resolve_track(track)
     except (CheckpointError, PerceptionCheckpointError, TrackError) as err:
         _fail(str(err))
@@ -501,7 +504,7 @@ def bench_pixels(
 
 @app.command("train-coupled")
 def train_coupled_command(
-    agent: Path = typer.Option(None, "--agent", help="Start agent; the shipped agent by default."),
+    agent: Path = typer.Option(None, "--agent", help="Start agent; the shipped CNNs' agent by default."),
     perception: Path = typer.Option(None, "--perception", help="Start CNN; the shipped default CNN by default."),
     out: Path = typer.Option(Path("runs/coupled"), "--out", help="Output directory (best pair at the top, last/)."),
     iterations: int = typer.Option(10, "--iterations", min=1, help="Rollout-and-update iterations."),
@@ -531,8 +534,8 @@ def train_coupled_command(
 
     from racing.agents.checkpoint import CheckpointError
     from racing.agents.learner import AgentUpdateConfig
-    from racing.agents.policy import SHIPPED_AGENT
     from racing.coupling.coupled import CoupledConfig, train_coupled
+    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
     from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
     from racing.perception.learner import PerceptionUpdateConfig
 
@@ -551,7 +554,7 @@ def train_coupled_command(
                            perception=dc_replace(PerceptionUpdateConfig(), learning_rate=perception_lr,
                                                  supervised_weight=supervised_weight))
     try:
-        result = train_coupled(agent or SHIPPED_AGENT, perception or shipped_perception(DEFAULT_WEIGHTING), out,
+        result = train_coupled(agent or PIXEL_PIPELINE_AGENT, perception or shipped_perception(DEFAULT_WEIGHTING), out,
                                config, progress, log=typer.echo)
     except (CheckpointError, PerceptionCheckpointError) as err:
         _fail(str(err))

@@ -12,6 +12,9 @@ from racing.perception.model import SonarNet
 from racing.perception.wrapper import PerceivedSonar
 from racing.sim.sensors import ray_angles
 
+# The sonar agent the shipped CNNs predict rays for (its uniform 10° rays): the pixel pipeline's default
+PIXEL_PIPELINE_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent-uniform" / "agent.zip"
+
 
 class PixelDriver:
     """Drives from the camera: frames → SonarNet → rays (+ measured speed) → the sonar agent."""

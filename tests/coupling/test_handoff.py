@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
-from racing.agents.policy import SHIPPED_AGENT
 from racing.coupling.coupled import coupled_step
 from racing.coupling.messages import PredictedRays, RaysGradient
+from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
 from racing.perception.learner import PerceptionLearner, PerceptionUpdateConfig
 from racing.perception.model import SonarNet, SonarNetConfig
 
@@ -31,7 +31,7 @@ def batch():
 
 
 def _sides(differentiable_exploration: bool = False):
-    """A small CNN and the shipped agent, both with learning rate 0 (so gradients can be compared).
+    """A small CNN and the pixel pipeline's agent, both with learning rate 0 (so gradients can be compared).
 
     A fresh CNN's batch-norm biases are exactly 0, and unpooling fills maps with exact zeros: its
     leaky ReLUs would sit on their kink, where finite differences and autograd disagree. Random
@@ -46,7 +46,7 @@ def _sides(differentiable_exploration: bool = False):
             torch.nn.init.uniform_(module.bias, -0.5, 0.5)
             module.running_var.uniform_(0.5, 2.0)
     perception = PerceptionLearner(model, PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=float("inf")))
-    agent = AgentLearner(SHIPPED_AGENT, AgentUpdateConfig(learning_rate=0.0))
+    agent = AgentLearner(PIXEL_PIPELINE_AGENT, AgentUpdateConfig(learning_rate=0.0))
     agent.policy.action_dist.learn_features = differentiable_exploration
     return agent, perception
 

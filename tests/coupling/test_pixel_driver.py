@@ -4,8 +4,8 @@ from functools import partial
 
 import numpy as np
 
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
-from racing.coupling.pixel_driver import PixelDriver
+from racing.agents.policy import SonarAgent
+from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.perception.checkpoint import load_perception, shipped_perception
 from racing.perception.collect import CollectConfig, collect
@@ -18,7 +18,8 @@ TEST_ERROR_BOUND_M = 4.0  # mean |error| over rays on these test frames; the shi
 def test_shipped_cnn_test_error_is_under_the_bound(tmp_path):
     config = CollectConfig(train_frames=0, dev_frames=0, test_frames=240, shard_rows=240, seed=2026,
                            test_tracks=("harbour", "switchback", "spa"), max_episode_steps=240)
-    collect(partial(SonarAgent.load, SHIPPED_AGENT), config, tmp_path, {"path": "shipped"}, workers=1, progress=False)
+    collect(partial(SonarAgent.load, PIXEL_PIPELINE_AGENT), config, tmp_path, {"path": "shipped"}, workers=1,
+            progress=False)
     test = load_split(tmp_path, "test")
     model, metadata = load_perception(shipped_perception())
     mae_m = float(np.abs(predict(model, test.frames) - test.sonar).mean() * 200.0)
@@ -27,7 +28,7 @@ def test_shipped_cnn_test_error_is_under_the_bound(tmp_path):
 
 
 def test_pixel_pipeline_drives_a_lap_of_the_dev_track():
-    driver = PixelDriver.load(SHIPPED_AGENT, shipped_perception())
+    driver = PixelDriver.load(PIXEL_PIPELINE_AGENT, shipped_perception())
     result, = evaluate(lambda: driver, ["meadow"], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
                        progress=False)
     assert result.distance_m >= 3000.0, result
