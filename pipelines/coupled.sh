@@ -7,7 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-racing train-coupled --agent models/sonar-agent/agent.zip --out runs/coupled --iterations 10 --rollout-steps 1024 \
+racing train-coupled --agent models/sonar-agent-uniform/agent.zip --out runs/coupled --iterations 10 --rollout-steps 1024 \
     --seed 0 --agent-lr 1e-4 --perception-lr 1e-5 --threads 1 \
     --eval-tracks sweepfield,procedural:circuit:1000011,procedural:circuit:1000012,procedural:technical:1000010
 mkdir -p models/coupled

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-racing collect --agent models/sonar-agent/agent.zip --out data/perception --seed 0 \
+racing collect --agent models/sonar-agent-uniform/agent.zip --out data/perception --seed 0 \
     --procedural 150 --procedural-style flowing+technical+circuit
 racing plot-weightings --data data/perception --out models/perception-gradient/weightings.png
 for weighting in uniform heuristic gradient; do
@@ -16,5 +16,5 @@ for weighting in uniform heuristic gradient; do
     cp runs/perception-"$weighting"/{perception.safetensors,metrics.json,history.json,loss_curves.png,sample.png,ray_error.png} \
         "models/perception-$weighting/"
 done
-racing evaluate --driver sonar,pixels --weighting all --agent models/sonar-agent/agent.zip --tracks all --episodes 5 --seed 0 \
+racing evaluate --driver sonar,pixels --weighting all --agent models/sonar-agent-uniform/agent.zip --tracks all --episodes 5 --seed 0 \
     --json models/perception-gradient/eval.json --plot models/perception-gradient/eval.png

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Recipe of models/sonar-agent: train on the train track and the procedural pool, ship the
-# checkpoint chosen on the dev track (and held-out procedural tracks), evaluate it on every track.
+# Recipe of models/sonar-agent: train on the train track and the procedural pool with rays packed
+# at the front, ship the checkpoint chosen on the selection tracks (the dev track and held-out
+# procedural tracks), evaluate it on every track.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

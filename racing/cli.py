@@ -359,7 +359,8 @@ def _track_list(spec: str | None, split: str) -> tuple[str, ...]:
 @app.command()
 def collect(
     out: Path = typer.Option(Path("data/perception"), "--out", help="Dataset directory (resumed if it exists)."),
-    agent: Path = typer.Option(None, "--agent", help="The teacher; the shipped agent by default."),
+    agent: Path = typer.Option(None, "--agent", help="The teacher, whose rays the CNN learns; by default the "
+                                                     "pixel pipeline's agent (uniform rays)."),
     train_frames: int = typer.Option(30_000, "--train-frames", min=0, help="Frames from the train tracks."),
     dev_frames: int = typer.Option(3_000, "--dev-frames", min=0, help="Frames from the dev tracks."),
     test_frames: int = typer.Option(3_000, "--test-frames", min=0, help="Frames from the test tracks."),
@@ -379,12 +380,13 @@ def collect(
     from functools import partial
 
     from racing.agents.checkpoint import CheckpointError
-    from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+    from racing.agents.policy import SonarAgent
+    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
     from racing.perception.collect import CollectConfig
     from racing.perception.collect import collect as run_collect
     from racing.perception.dataset import DatasetError
 
-    agent_path = agent or SHIPPED_AGENT
+    agent_path = agent or PIXEL_PIPELINE_AGENT
     try:
         teacher = SonarAgent.load(agent_path)
     except CheckpointError as err:

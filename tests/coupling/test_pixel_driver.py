@@ -3,11 +3,12 @@
 from functools import partial
 
 import numpy as np
+import pytest
 
-from racing.agents.policy import SonarAgent
+from racing.agents.policy import SHIPPED_AGENT, SonarAgent
 from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
 from racing.evaluation.rollout import EpisodeCap, evaluate
-from racing.perception.checkpoint import load_perception, shipped_perception
+from racing.perception.checkpoint import PerceptionCheckpointError, load_perception, shipped_perception
 from racing.perception.collect import CollectConfig, collect
 from racing.perception.dataset import load_split
 from racing.perception.train import predict
@@ -32,6 +33,11 @@ def test_pixel_pipeline_drives_a_lap_of_the_dev_track():
     result, = evaluate(lambda: driver, ["meadow"], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
                        progress=False)
     assert result.distance_m >= 3000.0, result
+
+
+def test_a_cnn_for_other_rays_is_refused_with_the_angles_named():
+    with pytest.raises(PerceptionCheckpointError, match="trained for ray angles"):
+        PixelDriver.load(SHIPPED_AGENT, shipped_perception())  # the sonar agent's dense front rays
 
 
 def test_shipped_coupled_pair_records_its_training_and_drives():
