@@ -19,7 +19,7 @@ def test_action_jacobian_matches_finite_differences():
     observations = np.concatenate([rng.uniform(0.05, 1.0, (4, 19)), rng.uniform(0.0, 0.8, (4, 2))], axis=1)
     jacobian = agent.action_jacobian(observations)
     assert jacobian.shape == (4, 2, 21)
-    step = 1e-3
+    step = 1e-4  # small enough not to straddle a leaky-ReLU kink, large against float32 rounding
     for i in (0, 9, 18):
         plus, minus = observations.copy(), observations.copy()
         plus[:, i] += step
