@@ -62,6 +62,7 @@ class AgentConfig:
     start_anywhere: bool = False  # training episodes start at a random point of the lap, not the start line
     start_speed_max_mps: float = 0.0  # training episodes start at a speed drawn up to this (see TrackEnvConfig)
     start_braking_share: float = 0.0  # of start_anywhere starts, in the braking zone of a tight turn (TrackEnvConfig)
+    tight_turn_radius_m: float = 25.0  # a turn tighter than this has a braking zone (TrackEnvConfig)
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     # bookkeeping
     # the best checkpoint is chosen on the dev track and on procedural tracks outside the training pool
@@ -90,6 +91,8 @@ class AgentConfig:
             raise ConfigError(f"target_kl must be positive or absent, not {self.target_kl}")
         if self.start_speed_max_mps < 0.0:
             raise ConfigError(f"start_speed_max_mps must be at least 0, not {self.start_speed_max_mps}")
+        if self.tight_turn_radius_m <= 0.0:
+            raise ConfigError(f"tight_turn_radius_m must be positive, not {self.tight_turn_radius_m}")
         if not 0.0 <= self.start_braking_share <= 1.0:
             raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
         if not 0.0 <= self.procedural_share < 1.0:
@@ -122,6 +125,7 @@ class AgentConfig:
                               include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
                               termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere,
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
+                              tight_turn_radius_m=self.tight_turn_radius_m,
                               action_change_penalty=self.action_change_penalty)
 
     def to_dict(self) -> dict:

@@ -28,6 +28,7 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"start_speed_max_mps": -1.0}, "start_speed_max_mps must be at least 0"),
     ({"start_braking_share": 1.5}, "start_braking_share must be in \\[0, 1\\]"),
     ({"target_kl": 0.0}, "target_kl must be positive or absent"),
+    ({"tight_turn_radius_m": 0.0}, "tight_turn_radius_m must be positive"),
 ])
 def test_bad_values_are_named(values, message):
     with pytest.raises(ConfigError, match=message):
