@@ -61,26 +61,31 @@ def describe(model, config, env, extra: dict | None = None) -> dict:
     }
 
 
-def save_checkpoint(model, path: str | Path, metadata: dict) -> Path:
-    """Write ``model`` with ``metadata`` to ``path`` atomically; refuse non-finite parameters."""
-    path = Path(path)
-    if not parameters_finite(model):
-        raise CheckpointError(f"{path}: refusing to save, the policy has NaN or infinite parameters")
+def _write_atomically(path: Path, data: bytes) -> Path:
+    """``data`` to ``path`` through a temp file in the same directory and a rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    buffer = io.BytesIO()
-    model.save(buffer)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:
-            handle.write(buffer.getvalue())
-        with zipfile.ZipFile(tmp, "a") as archive:
-            archive.writestr(METADATA_NAME, json.dumps(metadata, indent=2))
+            handle.write(data)
         os.chmod(tmp, 0o644)  # mkstemp makes files private
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def save_checkpoint(model, path: str | Path, metadata: dict) -> Path:
+    """Write ``model`` with ``metadata`` to ``path`` atomically; refuse non-finite parameters."""
+    path = Path(path)
+    if not parameters_finite(model):
+        raise CheckpointError(f"{path}: refusing to save, the policy has NaN or infinite parameters")
+    buffer = io.BytesIO()
+    model.save(buffer)
+    with zipfile.ZipFile(buffer, "a") as archive:
+        archive.writestr(METADATA_NAME, json.dumps(metadata, indent=2))
+    return _write_atomically(path, buffer.getvalue())
 
 
 def read_metadata(path: str | Path) -> dict:
@@ -108,18 +113,7 @@ def read_metadata(path: str | Path) -> dict:
 def copy_checkpoint(source: str | Path, destination: str | Path) -> Path:
     """Copy a checkpoint (checked first) to ``destination`` atomically: temp file, then rename."""
     read_metadata(source)
-    destination = Path(destination)
-    destination.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=destination.parent, prefix=f".{destination.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(Path(source).read_bytes())
-        os.chmod(tmp, 0o644)  # mkstemp makes files private
-        os.replace(tmp, destination)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return destination
+    return _write_atomically(Path(destination), Path(source).read_bytes())
 
 
 def read_policy_state(path: str | Path) -> dict[str, torch.Tensor]:
