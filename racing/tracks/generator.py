@@ -28,7 +28,8 @@ STYLES = {
     "technical": TrackStyle((16, 26), 0.45, (300.0, 600.0), 0.3, 1.6),  # hairpins and chicanes
 }
 CIRCUIT = "circuit"  # straights joined by arcs, like a real circuit: long braking zones into hairpins
-STYLE_NAMES = (*STYLES, CIRCUIT)
+TIGHTENING = "tightening"  # the circuit style, its sharp turns entered through a gentle one: a turn that tightens
+STYLE_NAMES = (*STYLES, CIRCUIT, TIGHTENING)
 CIRCUIT_SAMPLE_M = 5.0  # spacing of the generated centre-line points (the racetrack-database's)
 
 
@@ -49,11 +50,37 @@ def _with_chicanes(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray
     return np.array(out)
 
 
-def _circuit_centre_line(rng: np.random.Generator) -> tuple[np.ndarray, float]:
+def _tightening_corners(vertices: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Split about 70% of the turns sharper than 60° in two: 25–60 m before the corner the road
+    bends by a fifth to two fifths of the turn, the rest comes at the corner. Returns the new
+    vertices and which of them are such tight exits (the gentle entries are the ones before)."""
+    out, tight_exit = [], []
+    n = len(vertices)
+    for k in range(n):
+        before, corner, after = vertices[k - 1], vertices[k], vertices[(k + 1) % n]
+        incoming_length = float(np.linalg.norm(corner - before))
+        along = (corner - before) / incoming_length
+        onward = (after - corner) / np.linalg.norm(after - corner)
+        turn = np.arctan2(along[0] * onward[1] - along[1] * onward[0], np.dot(along, onward))
+        if abs(turn) < np.radians(60.0) or rng.random() > 0.7:
+            out.append(corner)
+            tight_exit.append(False)
+            continue
+        lead = min(rng.uniform(25.0, 60.0), 0.35 * incoming_length)
+        entry_turn = abs(turn) * rng.uniform(0.2, 0.4)
+        inside = np.sign(turn) * np.array([-along[1], along[0]])
+        out += [corner - along * lead, corner + inside * lead * np.tan(entry_turn)]
+        tight_exit += [False, True]
+    return np.array(out), np.array(tight_exit)
+
+
+def _circuit_centre_line(rng: np.random.Generator, tightening: bool = False) -> tuple[np.ndarray, float]:
     """A polygon with jittered, sometimes re-entrant corners, each rounded by an arc.
 
     Corner radii run from 1.2 half widths (a hairpin) to 60 m; re-entrant corners turn the other
-    way, which gives chicanes and turns of more than 150°. Returns the points and the half width.
+    way, which gives chicanes and turns of more than 150°. With ``tightening``, sharp turns are
+    entered through a gentle one (radius 40–80 m) and end in a hairpin of 1.2–1.6 half widths:
+    a turn that tightens as it goes. Returns the points and the half width.
     """
     n = int(rng.integers(5, 11))
     angles = 2.0 * np.pi * (np.arange(n) + rng.uniform(-0.3, 0.3, n)) / n
@@ -61,6 +88,10 @@ def _circuit_centre_line(rng: np.random.Generator) -> tuple[np.ndarray, float]:
     vertices = _with_chicanes(np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1), rng)
     n = len(vertices)
     half_width = rng.uniform(4.0, 7.0)
+    tight_exit = None
+    if tightening:
+        vertices, tight_exit = _tightening_corners(vertices, rng)
+        n = len(vertices)
     edges = np.roll(vertices, -1, axis=0) - vertices  # edge k runs from vertex k to k + 1
     lengths = np.linalg.norm(edges, axis=1)
     directions = edges / lengths[:, None]
@@ -68,8 +99,13 @@ def _circuit_centre_line(rng: np.random.Generator) -> tuple[np.ndarray, float]:
     turns = np.arctan2(incoming[:, 0] * directions[:, 1] - incoming[:, 1] * directions[:, 0],
                        np.sum(incoming * directions, axis=1))
     half_tan = np.maximum(np.tan(np.abs(turns) / 2.0), 1e-9)
-    cuts = np.minimum(rng.uniform(1.2 * half_width, 60.0, n) * half_tan,
-                      0.45 * np.minimum(lengths, np.roll(lengths, 1)))
+    if tight_exit is None:
+        radii_m = rng.uniform(1.2 * half_width, 60.0, n)
+    else:
+        gentle_entry = np.roll(tight_exit, -1)
+        radii_m = np.where(tight_exit, rng.uniform(1.2 * half_width, 1.6 * half_width, n),
+                           np.where(gentle_entry, rng.uniform(40.0, 80.0, n), rng.uniform(1.2 * half_width, 60.0, n)))
+    cuts = np.minimum(radii_m * half_tan, 0.45 * np.minimum(lengths, np.roll(lengths, 1)))
     points = []
     for k in range(n):
         arc_radius = cuts[k] / half_tan[k]
@@ -100,11 +136,12 @@ def _spline_centre_line(rng: np.random.Generator, p: TrackStyle) -> np.ndarray:
 
 
 def generate_track_spec(seed: int, split: str = "train", style: str = "flowing") -> TrackSpec:
-    """A closed track of about 2–5 km (6 km for ``"circuit"``) drawn from ``seed``.
+    """A closed track of about 2–5 km (6 km for the circuit styles) drawn from ``seed``.
 
     ``style`` is ``"flowing"`` (sweeping turns, 10–15 m wide), ``"technical"`` (more and tighter
     turns, down to hairpins) or ``"circuit"`` (straights of up to 1 km into corners from 60 m
-    radius down to hairpins, 8–14 m wide, like the imported real circuits). Draws that fail the
+    radius down to hairpins, 8–14 m wide, like the imported real circuits) or ``"tightening"``
+    (``"circuit"`` with sharp turns entered through a gentle one). Draws that fail the
     track checks (crossings, folds, overlaps) are redrawn from the same generator; either
     direction of travel is equally likely.
     """
@@ -112,14 +149,14 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
         raise TrackError(f"procedural-{seed}", f"unknown style {style!r}; styles are {', '.join(STYLE_NAMES)}")
     rng = np.random.default_rng(seed)
     for _ in range(MAX_ATTEMPTS):
-        if style == CIRCUIT:
-            points, half_width = _circuit_centre_line(rng)
+        if style in (CIRCUIT, TIGHTENING):
+            points, half_width = _circuit_centre_line(rng, tightening=style == TIGHTENING)
         else:
             points = _spline_centre_line(rng, STYLES[style])
         if rng.random() < 0.5:
             points = points[::-1]
         points = np.roll(points, -int(rng.integers(len(points))), axis=0)
-        if style == CIRCUIT:
+        if style in (CIRCUIT, TIGHTENING):
             min_radius_m, max_length_m = 1.1 * half_width, 6000.0
         else:
             half_width = rng.uniform(5.0, 7.5)

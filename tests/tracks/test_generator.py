@@ -97,6 +97,26 @@ def test_circuit_style_is_seeded_and_tighter_than_technical():
     assert tightest["circuit"] < tightest["technical"]
 
 
+def _hairpins_after_a_bend(seed: int, style: str) -> int:
+    """Points of a turn tighter than 1.7 half widths with a bend of radius 30–150 m 5–80 m before."""
+    spec = generate_track_spec(seed, style=style)
+    track = build_track(spec, style)
+    curvature, spacing_m = np.abs(track.curvature), track.length_m / track.n_points
+    before = np.arange(int(5 / spacing_m), int(80 / spacing_m))
+    count = 0
+    for i in np.flatnonzero(curvature > 1.0 / (1.7 * float(spec.width_left_m))):
+        prior = curvature[(i - before) % track.n_points]
+        count += bool(np.any((prior > 1.0 / 150.0) & (prior < 1.0 / 30.0)))
+    return count
+
+
+def test_tightening_style_enters_its_hairpins_through_a_bend_and_is_seeded():
+    a, b = generate_track_spec(4, style="tightening"), generate_track_spec(4, style="tightening")
+    assert np.array_equal(a.centerline_m, b.centerline_m)
+    counts = {style: sum(_hairpins_after_a_bend(s, style) for s in range(6)) for style in ("circuit", "tightening")}
+    assert counts["tightening"] > 3 * counts["circuit"], counts
+
+
 def test_a_seed_that_needs_hundreds_of_draws_still_generates():
     track = build_track(generate_track_spec(358, style="technical"), "technical-358")  # over 200 draws
     assert 2000 <= track.length_m <= 5000
