@@ -50,18 +50,25 @@ def _with_chicanes(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray
     return np.array(out)
 
 
+def _corners(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Of a closed polygon: each edge's length and direction (edge k runs from vertex k to k + 1),
+    the direction arriving at each vertex, and the signed turn there (positive to the left)."""
+    edges = np.roll(vertices, -1, axis=0) - vertices
+    lengths = np.linalg.norm(edges, axis=1)
+    directions = edges / lengths[:, None]
+    incoming = np.roll(directions, 1, axis=0)
+    turns = np.arctan2(incoming[:, 0] * directions[:, 1] - incoming[:, 1] * directions[:, 0],
+                       np.sum(incoming * directions, axis=1))
+    return lengths, directions, incoming, turns
+
+
 def _tightening_corners(vertices: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Split about 70% of the turns sharper than 60° in two: 25–60 m before the corner the road
     bends by a fifth to two fifths of the turn, the rest comes at the corner. Returns the new
     vertices and which of them are such tight exits (the gentle entries are the ones before)."""
+    lengths, _, incoming, turns = _corners(vertices)
     out, tight_exit = [], []
-    n = len(vertices)
-    for k in range(n):
-        before, corner, after = vertices[k - 1], vertices[k], vertices[(k + 1) % n]
-        incoming_length = float(np.linalg.norm(corner - before))
-        along = (corner - before) / incoming_length
-        onward = (after - corner) / np.linalg.norm(after - corner)
-        turn = np.arctan2(along[0] * onward[1] - along[1] * onward[0], np.dot(along, onward))
+    for corner, along, incoming_length, turn in zip(vertices, incoming, np.roll(lengths, 1), turns):
         if abs(turn) < np.radians(60.0) or rng.random() > 0.7:
             out.append(corner)
             tight_exit.append(False)
@@ -92,12 +99,7 @@ def _circuit_centre_line(rng: np.random.Generator, tightening: bool = False) -> 
     if tightening:
         vertices, tight_exit = _tightening_corners(vertices, rng)
         n = len(vertices)
-    edges = np.roll(vertices, -1, axis=0) - vertices  # edge k runs from vertex k to k + 1
-    lengths = np.linalg.norm(edges, axis=1)
-    directions = edges / lengths[:, None]
-    incoming = np.roll(directions, 1, axis=0)
-    turns = np.arctan2(incoming[:, 0] * directions[:, 1] - incoming[:, 1] * directions[:, 0],
-                       np.sum(incoming * directions, axis=1))
+    lengths, directions, incoming, turns = _corners(vertices)
     half_tan = np.maximum(np.tan(np.abs(turns) / 2.0), 1e-9)
     if tight_exit is None:
         radii_m = rng.uniform(1.2 * half_width, 60.0, n)
