@@ -7,7 +7,10 @@ import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+import numpy as np
+
 from racing.envs.track_env import TrackEnvConfig, procedural_source
+from racing.sim.sensors import ray_angles
 from racing.tracks.generator import STYLE_NAMES
 
 ALGORITHMS = ("ppo", "a2c")
@@ -64,6 +67,7 @@ class AgentConfig:
     start_braking_share: float = 0.0  # of start_anywhere starts, in the braking zone of a tight turn (TrackEnvConfig)
     tight_turn_radius_m: float = 25.0  # a turn tighter than this has a braking zone (TrackEnvConfig)
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
+    mirror_share: float = 0.0  # share of training episodes shown mirrored (racing.envs.wrappers.MirroredEpisodes)
     # bookkeeping
     # the best checkpoint is chosen on the dev track and on procedural tracks outside the training pool
     eval_tracks: tuple[str, ...] = ("meadow", "procedural:1000000", "procedural:1000001")
@@ -95,6 +99,12 @@ class AgentConfig:
             raise ConfigError(f"tight_turn_radius_m must be positive, not {self.tight_turn_radius_m}")
         if not 0.0 <= self.start_braking_share <= 1.0:
             raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
+        if not 0.0 <= self.mirror_share <= 1.0:
+            raise ConfigError(f"mirror_share must be in [0, 1], not {self.mirror_share}")
+        if self.mirror_share > 0.0:
+            angles = np.asarray(ray_angles(self.ray_angles), dtype=float)
+            if not np.allclose(angles, -angles[::-1]):
+                raise ConfigError(f"mirror_share needs ray angles symmetric about 0°, not {angles.tolist()}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
         if self.ray_features not in ("linear", "log"):

@@ -30,6 +30,7 @@ from racing.agents.checkpoint import (CheckpointError, describe, parameters_fini
 from racing.agents.config import AgentConfig, ConfigError
 from racing.agents.policy import SonarAgent, policy_kwargs
 from racing.envs.track_env import TrackEnv
+from racing.envs.wrappers import MirroredEpisodes
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.tracks.catalog import resolve_track
 
@@ -69,8 +70,11 @@ def track_sources_per_env(config: AgentConfig) -> list[list[str]]:
 
 
 def _make_train_env(tracks: list[str], config: AgentConfig) -> Monitor:
-    return Monitor(racing.make_env(track=tracks, observation="sonar", config=config.env_config(),
-                                   max_episode_steps=config.episode_steps))
+    env = racing.make_env(track=tracks, observation="sonar", config=config.env_config(),
+                          max_episode_steps=config.episode_steps)
+    if config.mirror_share > 0.0:
+        env = MirroredEpisodes(env, config.mirror_share)
+    return Monitor(env)
 
 
 def make_train_vec_env(config: AgentConfig):

@@ -1,7 +1,8 @@
 import pytest
 
 from racing.agents.config import AgentConfig, ConfigError
-from racing.agents.train import check_train_tracks, hyperparameters, track_sources_per_env
+from racing.agents.train import check_train_tracks, hyperparameters, make_train_vec_env, track_sources_per_env
+from racing.envs.wrappers import MirroredEpisodes
 
 
 def test_toml_round_trip_and_unknown_keys(tmp_path):
@@ -29,6 +30,8 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"start_braking_share": 1.5}, "start_braking_share must be in \\[0, 1\\]"),
     ({"target_kl": 0.0}, "target_kl must be positive or absent"),
     ({"tight_turn_radius_m": 0.0}, "tight_turn_radius_m must be positive"),
+    ({"mirror_share": 1.5}, "mirror_share must be in \\[0, 1\\]"),
+    ({"mirror_share": 0.5, "ray_angles": [0.0, 10.0, 30.0]}, "mirror_share needs ray angles symmetric"),
 ])
 def test_bad_values_are_named(values, message):
     with pytest.raises(ConfigError, match=message):
@@ -68,3 +71,12 @@ def test_target_kl_reaches_ppo_and_stays_off_by_default():
     assert hyperparameters(AgentConfig())["target_kl"] is None
     assert hyperparameters(AgentConfig(target_kl=0.01))["target_kl"] == 0.01
     assert "target_kl" not in hyperparameters(AgentConfig(algorithm="a2c", target_kl=0.01))
+
+
+def test_mirror_share_wraps_every_training_env_and_stays_off_by_default():
+    def wrapped(config: AgentConfig) -> list[bool]:
+        vec_env = make_train_vec_env(config)
+        return [isinstance(monitor.env, MirroredEpisodes) for monitor in vec_env.venv.envs]
+
+    assert wrapped(AgentConfig(n_envs=2, mirror_share=0.5)) == [True, True]
+    assert wrapped(AgentConfig(n_envs=2)) == [False, False]
