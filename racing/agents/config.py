@@ -67,6 +67,7 @@ class AgentConfig:
     start_braking_share: float = 0.0  # of start_anywhere starts, in the braking zone of a tight turn (TrackEnvConfig)
     tight_turn_radius_m: float = 25.0  # a turn tighter than this has a braking zone (TrackEnvConfig)
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
+    mirror_symmetric: bool = False  # the actor is mirror-equivariant (racing.agents.policy.MirrorSymmetricPolicy)
     mirror_share: float = 0.0  # share of training episodes shown mirrored (racing.envs.wrappers.MirroredEpisodes)
     # bookkeeping
     # the best checkpoint is chosen on the dev track and on procedural tracks outside the training pool
@@ -101,10 +102,10 @@ class AgentConfig:
             raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
         if not 0.0 <= self.mirror_share <= 1.0:
             raise ConfigError(f"mirror_share must be in [0, 1], not {self.mirror_share}")
-        if self.mirror_share > 0.0:
+        if self.mirror_share > 0.0 or self.mirror_symmetric:
             angles = np.asarray(ray_angles(self.ray_angles), dtype=float)
             if not np.allclose(angles, -angles[::-1]):
-                raise ConfigError(f"mirror_share needs ray angles symmetric about 0°, not {angles.tolist()}")
+                raise ConfigError(f"mirror_share and mirror_symmetric need ray angles symmetric about 0°, not {angles.tolist()}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
         if self.ray_features not in ("linear", "log"):

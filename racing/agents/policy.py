@@ -7,8 +7,11 @@ from pathlib import Path
 import numpy as np
 import torch
 from gymnasium import spaces
+from functools import partial
+
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from torch import nn
 
 from racing.agents.checkpoint import CheckpointError, read_metadata, read_policy_state, space_bounds
@@ -40,15 +43,103 @@ class LogRangeFeatures(BaseFeaturesExtractor):
         return torch.cat([observations, torch.log(rays) / self.scale], dim=1)
 
 
+class MirrorPairFeatures(BaseFeaturesExtractor):
+    """The features of the observation and of its mirror image side by side, ``[φ(o), φ(M o)]``.
+
+    ``M`` reverses the rays (their angles are symmetric about the heading) and negates the
+    lateral speed, and with ``include_pose`` the angle and the lateral position: the
+    observation the mirror-image track would give. ``φ`` is the identity or, with
+    ``log_rays``, :class:`LogRangeFeatures`.
+    """
+
+    def __init__(self, observation_space: spaces.Box, n_rays: int, include_pose: bool, log_rays: bool) -> None:
+        size = int(observation_space.shape[0])
+        super().__init__(observation_space, features_dim=2 * (size + n_rays if log_rays else size))
+        self.single = LogRangeFeatures(observation_space, n_rays) if log_rays else None
+        negated = [n_rays + 1] + ([n_rays + 2, n_rays + 3] if include_pose else [])
+        sign = torch.ones(size)
+        sign[negated] = -1.0
+        self.register_buffer("order", torch.as_tensor(list(range(n_rays))[::-1] + list(range(n_rays, size))))
+        self.register_buffer("sign", sign)
+
+    def _features(self, observations: torch.Tensor) -> torch.Tensor:
+        return observations if self.single is None else self.single(observations)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        mirrored = observations[:, self.order] * self.sign
+        return torch.cat([self._features(observations), self._features(mirrored)], dim=1)
+
+
+class MirrorPairMlpExtractor(MlpExtractor):
+    """The actor MLP applied to both halves of :class:`MirrorPairFeatures` with the same weights
+    (its latent is the pair); the critic MLP sees the observation's own half only."""
+
+    def __init__(self, feature_dim: int, net_arch, activation_fn, device) -> None:
+        super().__init__(feature_dim // 2, net_arch=net_arch, activation_fn=activation_fn, device=device)
+        self.latent_dim_pi = 2 * self.latent_dim_pi
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        own, mirrored = features.chunk(2, dim=1)
+        return torch.cat([self.policy_net(own), self.policy_net(mirrored)], dim=1)
+
+    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
+        return self.value_net(features.chunk(2, dim=1)[0])
+
+
+class MirrorEquivariantHead(nn.Module):
+    """Mean action ``½ (W h(o) + S W h(M o))``, with ``S`` negating the steering: the action in
+    the mirror image is the mirror of the action, ``μ(M o) = S μ(o)``, for any weights."""
+
+    def __init__(self, latent_dim: int, action_dim: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(latent_dim, action_dim)
+        sign = torch.ones(action_dim)
+        sign[0] = -1.0  # steering is the first component of every action layout
+        self.register_buffer("sign", sign)
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        own, mirrored = latent.chunk(2, dim=1)
+        return 0.5 * (self.linear(own) + self.sign * self.linear(mirrored))
+
+
+class MirrorSymmetricPolicy(ActorCriticPolicy):
+    """An actor-critic whose actor is mirror-equivariant by construction: a left turn and its
+    mirror-image right turn are driven by the same weights, so a skill learnt on one hand
+    holds on the other. Use with :class:`MirrorPairFeatures`."""
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = MirrorPairMlpExtractor(self.features_dim, net_arch=self.net_arch,
+                                                    activation_fn=self.activation_fn, device=self.device)
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        self.action_net = MirrorEquivariantHead(self.mlp_extractor.latent_dim_pi // 2, get_action_dim(self.action_space))
+        if self.ortho_init:
+            self.action_net.apply(partial(self.init_weights, gain=0.01))
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+
+def policy_class(config: AgentConfig) -> type[ActorCriticPolicy]:
+    return MirrorSymmetricPolicy if config.mirror_symmetric else ActorCriticPolicy
+
+
 def policy_kwargs(config: AgentConfig) -> dict:
     """The stable-baselines3 policy layout: separate actor and critic MLPs with leaky ReLU, fed
-    the observation as it is or (``ray_features = "log"``) with :class:`LogRangeFeatures`."""
+    the observation as it is or (``ray_features = "log"``) with :class:`LogRangeFeatures`;
+    with ``mirror_symmetric``, the pair of it and its mirror image (:class:`MirrorPairFeatures`)."""
     sizes = list(config.hidden_sizes)
     kwargs = {"net_arch": {"pi": sizes, "vf": sizes}, "activation_fn": nn.LeakyReLU,
               "log_std_init": config.log_std_init}
-    if config.ray_features == "log":
-        kwargs.update(features_extractor_class=LogRangeFeatures,
-                      features_extractor_kwargs={"n_rays": len(ray_angles(config.ray_angles))})
+    n_rays = len(ray_angles(config.ray_angles))
+    if config.mirror_symmetric:
+        kwargs.update(features_extractor_class=MirrorPairFeatures,
+                      features_extractor_kwargs={"n_rays": n_rays, "include_pose": config.include_pose,
+                                                 "log_rays": config.ray_features == "log"})
+    elif config.ray_features == "log":
+        kwargs.update(features_extractor_class=LogRangeFeatures, features_extractor_kwargs={"n_rays": n_rays})
     return kwargs
 
 
@@ -77,9 +168,9 @@ class SonarAgent:
             raise CheckpointError(f"{path}: unusable training config: {err}") from None
         obs_low, obs_high = space_bounds(metadata, "observation_space")
         act_low, act_high = space_bounds(metadata, "action_space")
-        policy = ActorCriticPolicy(spaces.Box(obs_low, obs_high, dtype=np.float32),
+        policy = policy_class(config)(spaces.Box(obs_low, obs_high, dtype=np.float32),
                                    spaces.Box(act_low, act_high, dtype=np.float32),
-                                   lr_schedule=lambda _: 0.0, use_sde=config.use_sde, **policy_kwargs(config))
+                                      lr_schedule=lambda _: 0.0, use_sde=config.use_sde, **policy_kwargs(config))
         try:
             policy.load_state_dict(read_policy_state(path))
         except RuntimeError as err:

@@ -28,7 +28,7 @@ import racing
 from racing.agents.checkpoint import (CheckpointError, describe, parameters_finite, read_metadata,
                                       save_checkpoint)
 from racing.agents.config import AgentConfig, ConfigError
-from racing.agents.policy import SonarAgent, policy_kwargs
+from racing.agents.policy import SonarAgent, policy_class, policy_kwargs
 from racing.envs.track_env import TrackEnv
 from racing.envs.wrappers import MirroredEpisodes
 from racing.evaluation.rollout import EpisodeCap, evaluate
@@ -103,7 +103,7 @@ def hyperparameters(config: AgentConfig) -> dict:
 
 def build_model(config: AgentConfig, vec_env):
     algorithm = ALGORITHM_CLASSES[config.algorithm]
-    return algorithm(policy="MlpPolicy", env=vec_env, policy_kwargs=policy_kwargs(config), use_sde=config.use_sde,
+    return algorithm(policy=policy_class(config), env=vec_env, policy_kwargs=policy_kwargs(config), use_sde=config.use_sde,
                      seed=config.seed, device="cpu", verbose=0, **hyperparameters(config))
 
 

@@ -132,3 +132,31 @@ def test_log_ray_features_train_load_back_and_stay_differentiable(tmp_path):
     assert np.all(np.isfinite(agent.action_jacobian(observations)))
     with pytest.raises(CheckpointError, match="ray_features"):
         train_agent(SMOKE, tmp_path / "other", resume=result.last_path, progress=False)
+
+
+def mirrored(observations: np.ndarray, n_rays: int, include_pose: bool) -> np.ndarray:
+    image = observations.copy()
+    image[:, :n_rays] = observations[:, n_rays - 1::-1]
+    image[:, n_rays + 1] = -observations[:, n_rays + 1]
+    if include_pose:
+        image[:, n_rays + 2:n_rays + 4] = -observations[:, n_rays + 2:n_rays + 4]
+    return image
+
+
+@pytest.mark.parametrize("include_pose", [False, True])
+def test_mirror_symmetric_agent_steers_the_mirror_image_the_other_way(tmp_path, include_pose):
+    """Trained, saved and loaded back, the actor of ``mirror_symmetric`` is equivariant: the mirror
+    image of an observation gets the same acceleration and the opposite steering, exactly."""
+    config = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 1024, "procedural": False, "use_sde": True,
+                                    "ray_features": "log", "mirror_symmetric": True,
+                                    "include_pose": include_pose}, "test")
+    agent = SonarAgent.load(train_agent(config, tmp_path, progress=False).last_path)
+    n_features = 21 + (2 if include_pose else 0)
+    observations = np.random.default_rng(2).uniform(0.01, 1.0, (32, n_features)).astype(np.float32)
+    observations[:, 19:] -= 0.5  # speeds and pose take both signs
+    actions = agent.action_mean(torch.as_tensor(observations)).detach().numpy()
+    image = agent.action_mean(torch.as_tensor(mirrored(observations, 19, include_pose))).detach().numpy()
+    np.testing.assert_allclose(image[:, 0], -actions[:, 0], atol=1e-6)
+    np.testing.assert_allclose(image[:, 1], actions[:, 1], atol=1e-6)
+    assert np.abs(actions[:, 0]).max() > 1e-4  # the steering is not trivially zero
+    assert agent.action_jacobian(observations).shape == (32, 2, n_features)
