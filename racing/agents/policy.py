@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 from gymnasium import spaces
-from functools import partial
-
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
@@ -169,7 +168,7 @@ class SonarAgent:
         obs_low, obs_high = space_bounds(metadata, "observation_space")
         act_low, act_high = space_bounds(metadata, "action_space")
         policy = policy_class(config)(spaces.Box(obs_low, obs_high, dtype=np.float32),
-                                   spaces.Box(act_low, act_high, dtype=np.float32),
+                                      spaces.Box(act_low, act_high, dtype=np.float32),
                                       lr_schedule=lambda _: 0.0, use_sde=config.use_sde, **policy_kwargs(config))
         try:
             policy.load_state_dict(read_policy_state(path))

@@ -196,7 +196,7 @@ def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | N
     if resume is not None:
         metadata = read_metadata(resume)
         recorded = AgentConfig.from_dict(metadata["config"], f"{resume}: config")
-        for name in ENV_FIELDS + ("algorithm", "hidden_sizes", "use_sde", "ray_features"):
+        for name in ENV_FIELDS + ("algorithm", "hidden_sizes", "use_sde", "ray_features", "mirror_symmetric"):
             if getattr(recorded, name) != getattr(config, name):
                 raise CheckpointError(f"{resume}: trained with {name}={getattr(recorded, name)!r}, "
                                       f"but the config says {getattr(config, name)!r}")
