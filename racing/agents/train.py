@@ -201,6 +201,8 @@ def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | N
                 raise CheckpointError(f"{resume}: trained with {name}={getattr(recorded, name)!r}, "
                                       f"but the config says {getattr(config, name)!r}")
         model = algorithm.load(resume, env=vec_env, device="cpu", custom_objects=hyperparameters(config))
+        if recorded.seed != config.seed:  # loading reseeds with the checkpoint's seed; another one was asked for
+            model.set_random_seed(config.seed)
         if isinstance(vec_env, VecNormalize) and "reward_normalization" in metadata:
             stats = metadata["reward_normalization"]
             vec_env.ret_rms.mean, vec_env.ret_rms.var = np.float64(stats["mean"]), np.float64(stats["var"])

@@ -7,7 +7,7 @@ import torch
 from stable_baselines3 import PPO
 
 import racing
-from racing.agents.checkpoint import CheckpointError, read_metadata, save_checkpoint
+from racing.agents.checkpoint import CheckpointError, read_metadata, read_policy_state, save_checkpoint
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
 from racing.agents.train import TrainingDiverged, train_agent
@@ -58,6 +58,12 @@ def test_training_resumes_from_a_checkpoint(trained, tmp_path):
     assert resumed.num_timesteps == 3072
     assert read_metadata(resumed.last_path)["num_timesteps"] == 3072
     assert PPO.load(resumed.last_path, device="cpu").learning_rate == 1e-5  # a fine-tune takes its config's rate
+    again = train_agent(longer, tmp_path / "again", resume=result.last_path, progress=False)
+    reseeded = train_agent(AgentConfig.from_dict({**longer.to_dict(), "seed": SMOKE.seed + 1}), tmp_path / "reseeded",
+                           resume=result.last_path, progress=False)
+    weights = [read_policy_state(run.last_path) for run in (resumed, again, reseeded)]
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])  # same seed, same fine-tune
+    assert not all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])  # the config's seed is used
     other = AgentConfig.from_dict({**SMOKE.to_dict(), "hidden_sizes": [8]})
     with pytest.raises(CheckpointError, match="hidden_sizes"):
         train_agent(other, tmp_path, resume=result.last_path, progress=False)
