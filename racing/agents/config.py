@@ -7,10 +7,8 @@ import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-import numpy as np
-
 from racing.envs.track_env import TrackEnvConfig, procedural_source
-from racing.sim.sensors import ray_angles
+from racing.sim.sensors import mirror_symmetric, ray_angles
 from racing.tracks.generator import STYLE_NAMES
 
 ALGORITHMS = ("ppo", "a2c")
@@ -102,10 +100,9 @@ class AgentConfig:
             raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
         if not 0.0 <= self.mirror_share <= 1.0:
             raise ConfigError(f"mirror_share must be in [0, 1], not {self.mirror_share}")
-        if self.mirror_share > 0.0 or self.mirror_symmetric:
-            angles = np.asarray(ray_angles(self.ray_angles), dtype=float)
-            if not np.allclose(angles, -angles[::-1]):
-                raise ConfigError(f"mirror_share and mirror_symmetric need ray angles symmetric about 0°, not {angles.tolist()}")
+        if (self.mirror_share > 0.0 or self.mirror_symmetric) and not mirror_symmetric(ray_angles(self.ray_angles)):
+            raise ConfigError("mirror_share and mirror_symmetric need ray angles symmetric about 0°, "
+                              f"not {list(ray_angles(self.ray_angles))}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
         if self.ray_features not in ("linear", "log"):

@@ -15,7 +15,7 @@ from torch import nn
 
 from racing.agents.checkpoint import CheckpointError, read_metadata, read_policy_state, space_bounds
 from racing.agents.config import AgentConfig, ConfigError
-from racing.envs.track_env import TrackEnvConfig
+from racing.envs.track_env import TrackEnvConfig, sonar_mirror
 from racing.sim.sensors import ray_angles
 
 SHIPPED_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent" / "agent.zip"
@@ -55,11 +55,9 @@ class MirrorPairFeatures(BaseFeaturesExtractor):
         size = int(observation_space.shape[0])
         super().__init__(observation_space, features_dim=2 * (size + n_rays if log_rays else size))
         self.single = LogRangeFeatures(observation_space, n_rays) if log_rays else None
-        negated = [n_rays + 1] + ([n_rays + 2, n_rays + 3] if include_pose else [])
-        sign = torch.ones(size)
-        sign[negated] = -1.0
-        self.register_buffer("order", torch.as_tensor(list(range(n_rays))[::-1] + list(range(n_rays, size))))
-        self.register_buffer("sign", sign)
+        order, sign = sonar_mirror(n_rays, include_pose)
+        self.register_buffer("order", torch.as_tensor(order))
+        self.register_buffer("sign", torch.as_tensor(sign))
 
     def _features(self, observations: torch.Tensor) -> torch.Tensor:
         return observations if self.single is None else self.single(observations)

@@ -32,6 +32,18 @@ def procedural_source(style: str, seed: int) -> str:
     return f"{PROCEDURAL}:{seed}" if style == "flowing" else f"{PROCEDURAL}:{style}:{seed}"
 
 
+def sonar_mirror(n_rays: int, include_pose: bool) -> tuple[list[int], list[float]]:
+    """The sonar vector of the mirror-image world as ``mirrored = vector[order] * sign``: the rays
+    reversed (for angles symmetric about the heading), the lateral speed negated, and with
+    ``include_pose`` the angle to the track axis and the lateral position negated."""
+    size = n_rays + (4 if include_pose else 2)
+    order = list(range(n_rays))[::-1] + list(range(n_rays, size))
+    sign = [1.0] * size
+    for negated in [n_rays + 1] + ([n_rays + 2, n_rays + 3] if include_pose else []):
+        sign[negated] = -1.0
+    return order, sign
+
+
 @functools.lru_cache(maxsize=512)
 def procedural_track(seed: int, style: str = "flowing") -> Track:
     """The procedural track of ``seed`` (cached: a training pool of seeds is built once)."""

@@ -8,6 +8,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from racing.envs.track_env import sonar_mirror
+from racing.sim.sensors import mirror_symmetric
+
 
 class FrameStack(gym.ObservationWrapper):
     """Stack the last ``n_frames`` camera frames on the channel axis: (1, 64, 64) → (3, 64, 64).
@@ -62,17 +65,15 @@ class MirroredEpisodes(gym.Wrapper):
         super().__init__(env)
         if not 0.0 <= share <= 1.0:
             raise ValueError(f"mirror share must be in [0, 1], not {share}")
-        config = env.unwrapped.config
-        angles = np.asarray(env.unwrapped.ray_angles_deg, dtype=float)
+        angles = env.unwrapped.ray_angles_deg
         if env.unwrapped.observation_mode != "sonar":
             raise ValueError("MirroredEpisodes needs the sonar observation")
-        if not np.allclose(angles, -angles[::-1]):
-            raise ValueError(f"MirroredEpisodes needs ray angles symmetric about 0°, not {angles.tolist()}")
+        if not mirror_symmetric(angles):
+            raise ValueError(f"MirroredEpisodes needs ray angles symmetric about 0°, not {list(angles)}")
         self.share = share
-        n_rays = len(angles)
-        # after the rays: vx, vy [, angle / pi, track_pos]; those that change sign in the mirror
-        self._negated = [n_rays + 1] + ([n_rays + 2, n_rays + 3] if config.include_pose else [])
-        self._n_rays = n_rays
+        order, sign = sonar_mirror(len(angles), env.unwrapped.config.include_pose)
+        self._order = np.asarray(order)
+        self._sign = np.asarray(sign, dtype=np.float32)
         self.mirrored = False
 
     def reset(self, *, seed=None, options=None):
@@ -88,9 +89,4 @@ class MirroredEpisodes(gym.Wrapper):
         return self._observe(obs), reward, terminated, truncated, {**info, "mirrored": self.mirrored}
 
     def _observe(self, obs: np.ndarray) -> np.ndarray:
-        if not self.mirrored:
-            return obs
-        mirrored = obs.copy()
-        mirrored[: self._n_rays] = obs[: self._n_rays][::-1]
-        mirrored[self._negated] = -obs[self._negated]
-        return mirrored
+        return obs[self._order] * self._sign if self.mirrored else obs

@@ -30,6 +30,12 @@ def ray_angles(preset_or_angles: str | tuple[float, ...]) -> tuple[float, ...]:
     return angles
 
 
+def mirror_symmetric(angles_deg: tuple[float, ...]) -> bool:
+    """Whether the rays, read in reverse order, are their own mirror image (each angle negated)."""
+    angles = np.asarray(angles_deg, dtype=float)
+    return bool(np.allclose(angles, -angles[::-1]))
+
+
 class Sonar:
     """Range to the edge of the drivable surface along each ray, in one ``rayTestBatch`` call.
 
