@@ -77,8 +77,10 @@ def tracks_generate(
     seed: int = typer.Option(..., help="Same seed, same track."),
     out: Path = typer.Option(..., "--out", help="The track file to write (.json)."),
     split: str = typer.Option("train", help="train, dev or test."),
-    style: str = typer.Option("flowing", help="flowing, technical (hairpins, chicanes) or circuit (straights "
-                              "into corners down to hairpins, like a real circuit)."),
+    style: str = typer.Option("flowing", help="flowing, technical (hairpins, chicanes), circuit (straights "
+                              "into corners down to hairpins, like a real circuit), tightening (circuit, its "
+                              "hairpins entered through a bend) or varying (circuit, its width varying along "
+                              "the lap)."),
 ) -> None:
     """Write a procedurally generated track."""
     try:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from racing.tracks.errors import TrackError
-from racing.tracks.geometry import TrackSpec, build_track
+from racing.tracks.geometry import TrackSpec, build_track, fit_widths_to_turns
 
 MAX_ATTEMPTS = 2000  # draws per seed; a twisty style can need hundreds (technical seed 358: over 200)
 
@@ -29,7 +29,9 @@ STYLES = {
 }
 CIRCUIT = "circuit"  # straights joined by arcs, like a real circuit: long braking zones into hairpins
 TIGHTENING = "tightening"  # the circuit style, its sharp turns entered through a gentle one: a turn that tightens
-STYLE_NAMES = (*STYLES, CIRCUIT, TIGHTENING)
+VARYING = "varying"  # the circuit style with widths that vary along the lap and between the sides, as real circuits'
+STYLE_NAMES = (*STYLES, CIRCUIT, TIGHTENING, VARYING)
+VARYING_HALF_WIDTH_M = (3.5, 11.5)  # the imported real circuits' half widths run 3.5-11.2 m
 CIRCUIT_SAMPLE_M = 5.0  # spacing of the generated centre-line points (the racetrack-database's)
 
 
@@ -126,6 +128,30 @@ def _circuit_centre_line(rng: np.random.Generator, tightening: bool = False) -> 
     return np.array(points), half_width
 
 
+def _varying_widths(points: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Half widths to the left and right of a closed centre line that wander along the lap.
+
+    Each side is a base half width of 4-9 m times ``exp`` of a smooth periodic profile (six
+    harmonics of the lap, amplitude up to ±0.35), mostly shared between the sides, clipped to
+    :data:`VARYING_HALF_WIDTH_M`: roads from 7 to 23 m wide that narrow and widen over a few
+    hundred metres and are off-centre by up to a few metres, like Norisring's or Spa's.
+    """
+    steps = np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1)
+    phase = 2.0 * np.pi * np.concatenate([[0.0], np.cumsum(steps[:-1])]) / steps.sum()
+    harmonics = np.arange(1, 7)
+
+    def profile() -> np.ndarray:
+        shape = (rng.normal(size=(6, 1)) / harmonics[:, None]
+                 * np.cos(harmonics[:, None] * phase + rng.uniform(0.0, 2.0 * np.pi, (6, 1)))).sum(axis=0)
+        return shape / np.abs(shape).max()
+
+    base_m, amplitude = rng.uniform(4.0, 9.0), rng.uniform(0.15, 0.35)
+    shared = profile()
+    left = base_m * np.exp(amplitude * (0.8 * shared + 0.2 * profile()))
+    right = base_m * np.exp(amplitude * (0.8 * shared + 0.2 * profile()))
+    return np.clip(left, *VARYING_HALF_WIDTH_M), np.clip(right, *VARYING_HALF_WIDTH_M)
+
+
 def _spline_centre_line(rng: np.random.Generator, p: TrackStyle) -> np.ndarray:
     """Control points at jittered angles around a centre with random radii (as in gymnasium's
     CarRacing); the periodic spline through them is the centre line."""
@@ -142,8 +168,9 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
 
     ``style`` is ``"flowing"`` (sweeping turns, 10–15 m wide), ``"technical"`` (more and tighter
     turns, down to hairpins) or ``"circuit"`` (straights of up to 1 km into corners from 60 m
-    radius down to hairpins, 8–14 m wide, like the imported real circuits) or ``"tightening"``
-    (``"circuit"`` with sharp turns entered through a gentle one). Draws that fail the
+    radius down to hairpins, 8–14 m wide, like the imported real circuits), ``"tightening"``
+    (``"circuit"`` with sharp turns entered through a gentle one) or ``"varying"`` (``"circuit"``
+    with widths that vary along the lap and between the sides, 7–23 m; see :func:`_varying_widths`). Draws that fail the
     track checks (crossings, folds, overlaps) are redrawn from the same generator; either
     direction of travel is equally likely.
     """
@@ -151,28 +178,32 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
         raise TrackError(f"procedural-{seed}", f"unknown style {style!r}; styles are {', '.join(STYLE_NAMES)}")
     rng = np.random.default_rng(seed)
     for _ in range(MAX_ATTEMPTS):
-        if style in (CIRCUIT, TIGHTENING):
+        if style in (CIRCUIT, TIGHTENING, VARYING):
             points, half_width = _circuit_centre_line(rng, tightening=style == TIGHTENING)
         else:
             points = _spline_centre_line(rng, STYLES[style])
         if rng.random() < 0.5:
             points = points[::-1]
         points = np.roll(points, -int(rng.integers(len(points))), axis=0)
-        if style in (CIRCUIT, TIGHTENING):
+        if style in (CIRCUIT, TIGHTENING, VARYING):
             min_radius_m, max_length_m = 1.1 * half_width, 6000.0
         else:
             half_width = rng.uniform(5.0, 7.5)
             min_radius_m, max_length_m = STYLES[style].min_turn_radius_widths * half_width, 5000.0
+        width_left_m, width_right_m = (_varying_widths(points, rng) if style == VARYING
+                                       else (np.array(half_width), np.array(half_width)))
         spec = TrackSpec(
             name=f"procedural-{seed}" if style == "flowing" else f"procedural-{style}-{seed}",
             split=split,
             provenance=f"procedural generator, {style} style, seed {seed}",
             centerline_m=points,
-            width_left_m=np.array(half_width),
-            width_right_m=np.array(half_width),
+            width_left_m=width_left_m,
+            width_right_m=width_right_m,
             smoothing_m=0.0,
         )
         try:
+            if style == VARYING:  # the inside of a hairpin narrows to a point, as in the imports
+                spec, _ = fit_widths_to_turns(spec, spec.name)
             track = build_track(spec, spec.name)
         except TrackError:
             continue

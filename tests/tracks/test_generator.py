@@ -117,6 +117,24 @@ def test_tightening_style_enters_its_hairpins_through_a_bend_and_is_seeded():
     assert counts["tightening"] > 3 * counts["circuit"], counts
 
 
+def test_varying_style_widths_wander_along_the_lap_and_between_the_sides():
+    a, b = generate_track_spec(5, style="varying"), generate_track_spec(5, style="varying")
+    assert np.array_equal(a.width_left_m, b.width_left_m) and np.array_equal(a.centerline_m, b.centerline_m)
+    totals = []
+    for seed in range(6):
+        track = build_track(generate_track_spec(seed, style="varying"), "varying")
+        width = track.width_left_m + track.width_right_m
+        assert 7.0 <= width.min() and width.max() <= 23.0
+        assert width.max() - width.min() > 2.0  # it narrows and widens along the lap
+        assert np.abs(track.width_left_m - track.width_right_m).max() > 0.3  # and is off-centre
+        inner = np.where(track.curvature > 0, track.width_left_m, track.width_right_m)
+        assert np.all(np.abs(track.curvature) * inner < 1.0)  # hairpins narrowed on the inside, never folded
+        totals.append(np.median(width))
+    assert max(totals) - min(totals) > 3.0  # tracks differ in width too
+    constant = build_track(generate_track_spec(5, style="circuit"), "circuit")
+    assert np.ptp(constant.width_left_m) == 0.0
+
+
 def test_a_seed_that_needs_hundreds_of_draws_still_generates():
     track = build_track(generate_track_spec(358, style="technical"), "technical-358")  # over 200 draws
     assert 2000 <= track.length_m <= 5000
