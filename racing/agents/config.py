@@ -64,6 +64,7 @@ class AgentConfig:
     start_speed_max_mps: float = 0.0  # training episodes start at a speed drawn up to this (see TrackEnvConfig)
     start_braking_share: float = 0.0  # of start_anywhere starts, in the braking zone of a tight turn (TrackEnvConfig)
     tight_turn_radius_m: float = 25.0  # a turn tighter than this has a braking zone (TrackEnvConfig)
+    braking_speed_floor_share: float = 0.0  # braking-zone starts arrive at [this share, 1] of the savable speed
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     mirror_symmetric: bool = False  # the actor is mirror-equivariant (racing.agents.policy.MirrorSymmetricPolicy)
     mirror_share: float = 0.0  # share of training episodes shown mirrored (racing.envs.wrappers.MirroredEpisodes)
@@ -98,6 +99,8 @@ class AgentConfig:
             raise ConfigError(f"tight_turn_radius_m must be positive, not {self.tight_turn_radius_m}")
         if not 0.0 <= self.start_braking_share <= 1.0:
             raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
+        if not 0.0 <= self.braking_speed_floor_share <= 1.0:
+            raise ConfigError(f"braking_speed_floor_share must be in [0, 1], not {self.braking_speed_floor_share}")
         if not 0.0 <= self.mirror_share <= 1.0:
             raise ConfigError(f"mirror_share must be in [0, 1], not {self.mirror_share}")
         if (self.mirror_share > 0.0 or self.mirror_symmetric) and not mirror_symmetric(ray_angles(self.ray_angles)):
@@ -134,6 +137,7 @@ class AgentConfig:
                               termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere,
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
                               tight_turn_radius_m=self.tight_turn_radius_m,
+                              braking_speed_floor_share=self.braking_speed_floor_share,
                               action_change_penalty=self.action_change_penalty)
 
     def to_dict(self) -> dict:

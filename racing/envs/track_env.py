@@ -91,6 +91,7 @@ class TrackEnvConfig:
     start_speed_lookahead_m: float = 30.0  # how far ahead of the start that turn is looked for
     start_braking_share: float = 0.0  # with start_anywhere: this share of starts is in the braking zone of a tight turn
     braking_zone_m: float = 250.0  # the stretch before a tight turn such starts are drawn from
+    braking_speed_floor_share: float = 0.0  # such starts' speed is drawn from [this share, 1] of their cap
     tight_turn_radius_m: float = 25.0  # a centre-line radius below this makes a turn tight
     car: CarParams = field(default_factory=CarParams)
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -137,6 +138,9 @@ class TrackEnv(gym.Env):
     the grip can bring down to each turn ahead in that zone, ``sqrt(share * mu * g * (R + 2 d))``
     for a turn of radius ``R`` at ``d`` metres: every such start can be saved, by braking hard
     (for training: the long straights into hairpins that a uniform start rarely meets at speed).
+    ``braking_speed_floor_share`` draws those starts' speed between that share of the cap (or of
+    ``start_speed_max_mps`` where it is lower) and the cap itself: the car arrives near the
+    fastest speed it can still save, where the braking point decides the turn.
 
     ## Episode Termination
     Terminated when the car's footprint leaves the drivable surface (road and kerbs), when it
@@ -186,6 +190,8 @@ class TrackEnv(gym.Env):
             raise ValueError(f"start_speed_grip_share must be in (0, 1], not {c.start_speed_grip_share}")
         if not 0.0 <= c.start_braking_share <= 1.0:
             raise ValueError(f"start_braking_share must be in [0, 1], not {c.start_braking_share}")
+        if not 0.0 <= c.braking_speed_floor_share <= 1.0:
+            raise ValueError(f"braking_speed_floor_share must be in [0, 1], not {c.braking_speed_floor_share}")
         if not (c.braking_zone_m > 0.0 and c.tight_turn_radius_m > 0.0):
             raise ValueError(f"braking_zone_m ({c.braking_zone_m}) and tight_turn_radius_m ({c.tight_turn_radius_m}) "
                              "must be positive")
@@ -331,6 +337,9 @@ class TrackEnv(gym.Env):
         if braking_start:  # brake at the same share of grip from d metres out: v² = a (R + 2 d)
             radius_m = np.divide(1.0, curvature, out=np.full_like(curvature, np.inf), where=curvature > 0)
             limit = math.sqrt(grip_mps2 * float(np.min(radius_m + 2.0 * steps * spacing_m)))
+            if c.braking_speed_floor_share > 0.0:
+                top = max(min(limit, c.start_speed_max_mps), c.start_speed_mps)
+                return float(rng.uniform(max(c.braking_speed_floor_share * top, c.start_speed_mps), top))
         else:
             peak = float(curvature.max())
             limit = math.sqrt(grip_mps2 / peak) if peak > 0 else math.inf

@@ -235,8 +235,10 @@ def test_a_drawn_start_speed_stays_below_the_grip_of_the_turn_ahead():
     eval_env.close()
 
 
-def test_braking_zone_starts_can_all_be_saved_by_braking_hard():
-    config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=60.0, start_braking_share=1.0)
+@pytest.mark.parametrize("floor_share", [0.0, 1.0])
+def test_braking_zone_starts_can_all_be_saved_by_braking_hard(floor_share):
+    config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=60.0, start_braking_share=1.0,
+                            braking_speed_floor_share=floor_share)
     env = TrackEnv(track="procedural:circuit:7", config=config)
     speeds = []
     for seed in range(30):
@@ -255,6 +257,28 @@ def test_braking_zone_starts_can_all_be_saved_by_braking_hard():
     env.close()
     with pytest.raises(ValueError, match="start_braking_share must be in"):
         TrackEnv(track="meadow", config=TrackEnvConfig(start_braking_share=1.5))
+    with pytest.raises(ValueError, match="braking_speed_floor_share must be in"):
+        TrackEnv(track="meadow", config=TrackEnvConfig(braking_speed_floor_share=-0.1))
+
+
+def test_braking_speed_floor_draws_starts_near_the_fastest_that_can_be_saved():
+    def starts(floor_share):
+        config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=60.0, start_braking_share=1.0,
+                                braking_speed_floor_share=floor_share)
+        env = TrackEnv(track="procedural:circuit:7", config=config)
+        poses = []
+        for seed in range(30):
+            env.reset(seed=seed)
+            state = env.unwrapped.car.state
+            poses.append((state.x, state.y, state.vx))
+        env.close()
+        return np.array(poses)
+
+    uniform, at_cap, near_cap = starts(0.0), starts(1.0), starts(0.8)
+    assert np.array_equal(uniform[:, :2], at_cap[:, :2])  # the same places: only the speed draw differs
+    assert np.all(at_cap[:, 2] >= uniform[:, 2] - 1e-9)  # the cap is the fastest any start gets
+    assert np.all(near_cap[:, 2] >= 0.8 * at_cap[:, 2] - 1e-9) and np.all(near_cap[:, 2] <= at_cap[:, 2] + 1e-9)
+    assert np.mean(at_cap[:, 2] - uniform[:, 2]) > 5.0
 
 
 def test_action_change_penalty_is_a_reward_part():
