@@ -235,10 +235,15 @@ def test_a_drawn_start_speed_stays_below_the_grip_of_the_turn_ahead():
     eval_env.close()
 
 
+def braking_start_config(floor_share: float) -> TrackEnvConfig:
+    """Every start in the braking zone of a tight turn, at up to 60 m/s."""
+    return TrackEnvConfig(start_anywhere=True, start_speed_max_mps=60.0, start_braking_share=1.0,
+                          braking_speed_floor_share=floor_share)
+
+
 @pytest.mark.parametrize("floor_share", [0.0, 1.0])
 def test_braking_zone_starts_can_all_be_saved_by_braking_hard(floor_share):
-    config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=60.0, start_braking_share=1.0,
-                            braking_speed_floor_share=floor_share)
+    config = braking_start_config(floor_share)
     env = TrackEnv(track="procedural:circuit:7", config=config)
     speeds = []
     for seed in range(30):
@@ -263,9 +268,7 @@ def test_braking_zone_starts_can_all_be_saved_by_braking_hard(floor_share):
 
 def test_braking_speed_floor_draws_starts_near_the_fastest_that_can_be_saved():
     def starts(floor_share):
-        config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=60.0, start_braking_share=1.0,
-                                braking_speed_floor_share=floor_share)
-        env = TrackEnv(track="procedural:circuit:7", config=config)
+        env = TrackEnv(track="procedural:circuit:7", config=braking_start_config(floor_share))
         poses = []
         for seed in range(30):
             env.reset(seed=seed)
