@@ -12,6 +12,7 @@ cd "$(dirname "$0")/.."
 
 selection="meadow$(printf ',procedural:circuit:%d' {1000020..1000035})$(printf ',procedural:technical:%d' {1000040..1000047})"
 selection+="$(printf ',procedural:tightening:%d' {1000100..1000123})"
+selection+="$(printf ',procedural:varying:%d' {1000200..1000215})"
 
 racing train-agent --config pipelines/sonar_agent.toml --out runs/sonar-agent
 racing train-agent --config pipelines/sonar_agent_stage2.toml --out runs/sonar-agent-stage2 \
