@@ -141,8 +141,8 @@ def _varying_widths(points: np.ndarray, rng: np.random.Generator) -> tuple[np.nd
     harmonics = np.arange(1, 7)
 
     def profile() -> np.ndarray:
-        shape = (rng.normal(size=(6, 1)) / harmonics[:, None]
-                 * np.cos(harmonics[:, None] * phase + rng.uniform(0.0, 2.0 * np.pi, (6, 1)))).sum(axis=0)
+        shape = (rng.normal(size=(len(harmonics), 1)) / harmonics[:, None]
+                 * np.cos(harmonics[:, None] * phase + rng.uniform(0.0, 2.0 * np.pi, (len(harmonics), 1)))).sum(axis=0)
         return shape / np.abs(shape).max()
 
     base_m, amplitude = rng.uniform(4.0, 9.0), rng.uniform(0.15, 0.35)
