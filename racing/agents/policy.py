@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -26,66 +25,21 @@ NEAREST_LOG_RANGE = 0.005  # 1 m of the 200 m range: nearer readings share its l
 
 
 class LogRangeFeatures(BaseFeaturesExtractor):
-    """The observation with the log of each ray reading appended, scaled to [-1, 0], and with
-    ``braking`` also each ray's braking demand (:class:`BrakingDemand`).
+    """The observation with the log of each ray reading appended, scaled to [-1, 0].
 
     A [0, 1] range spends its resolution on far walls; the log gives near ones (a hairpin's
     apex, the edge beside the car) as much. Parameter-free and differentiable, so the input
     stays the 19 normalised rays that a CNN can stand in for.
     """
 
-    def __init__(self, observation_space: spaces.Box, n_rays: int, braking: "BrakingDemandSpec | None" = None) -> None:
-        extra = n_rays * (2 if braking is not None else 1)
-        super().__init__(observation_space, features_dim=int(observation_space.shape[0]) + extra)
+    def __init__(self, observation_space: spaces.Box, n_rays: int) -> None:
+        super().__init__(observation_space, features_dim=int(observation_space.shape[0]) + n_rays)
         self.n_rays = n_rays
         self.scale = float(-np.log(NEAREST_LOG_RANGE))
-        self.braking = None if braking is None else BrakingDemand(braking)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         rays = observations[:, : self.n_rays].clamp_min(NEAREST_LOG_RANGE)
-        parts = [observations, torch.log(rays) / self.scale]
-        if self.braking is not None:
-            parts.append(self.braking(observations))
-        return torch.cat(parts, dim=1)
-
-
-BRAKING_DEMAND_SCALE_MPS2 = 10.0  # about what the car brakes at (13 m/s² flat out): tanh(1) = 0.76
-
-
-@dataclass(frozen=True)
-class BrakingDemandSpec:
-    """What :class:`BrakingDemand` needs of the sonar layout (plain values, stored in a checkpoint)."""
-
-    angles_deg: tuple[float, ...]  # the rays', left positive
-    max_range_m: float  # a reading of 1
-    speed_scale_mps: float  # a speed of 1
-
-
-class BrakingDemand(nn.Module):
-    """Per ray, the deceleration that would stop the car before that wall, squashed to [0, 1):
-    ``tanh(c² / (2 d) / 10 m/s²)``, ``c`` the speed along the ray (``vx cos θ + vy sin θ``, at
-    least 0) and ``d`` its reading in metres.
-
-    Whether to brake for the wall ahead is a product of speed and distance, which a small MLP
-    of the two draws only roughly; this gives it directly. A fixed function of the rays and the
-    speeds (no sensor is added), and the mirror image's demand is the demand's mirror image.
-    """
-
-    def __init__(self, spec: BrakingDemandSpec) -> None:
-        super().__init__()
-        angles = np.radians(np.asarray(spec.angles_deg, dtype=np.float64))
-        self.register_buffer("cos", torch.as_tensor(np.cos(angles), dtype=torch.float32))
-        self.register_buffer("sin", torch.as_tensor(np.sin(angles), dtype=torch.float32))
-        self.n_rays = len(angles)
-        self.max_range_m = spec.max_range_m
-        self.speed_scale_mps = spec.speed_scale_mps
-
-    def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        n = self.n_rays
-        distance_m = observations[:, :n].clamp_min(NEAREST_LOG_RANGE) * self.max_range_m
-        vx, vy = (observations[:, n:n + 2] * self.speed_scale_mps).unbind(dim=1)
-        closing_mps = (vx[:, None] * self.cos + vy[:, None] * self.sin).clamp_min(0.0)
-        return torch.tanh(closing_mps ** 2 / (2.0 * distance_m) / BRAKING_DEMAND_SCALE_MPS2)
+        return torch.cat([observations, torch.log(rays) / self.scale], dim=1)
 
 
 class MirrorPairFeatures(BaseFeaturesExtractor):
@@ -94,15 +48,13 @@ class MirrorPairFeatures(BaseFeaturesExtractor):
     ``M`` reverses the rays (their angles are symmetric about the heading) and negates the
     lateral speed, and with ``include_pose`` the angle and the lateral position: the
     observation the mirror-image track would give. ``φ`` is the identity or, with
-    ``log_rays``, :class:`LogRangeFeatures` (with ``braking``, its braking demand too).
+    ``log_rays``, :class:`LogRangeFeatures`.
     """
 
-    def __init__(self, observation_space: spaces.Box, n_rays: int, include_pose: bool, log_rays: bool,
-                 braking: BrakingDemandSpec | None = None) -> None:
+    def __init__(self, observation_space: spaces.Box, n_rays: int, include_pose: bool, log_rays: bool) -> None:
         size = int(observation_space.shape[0])
-        single = LogRangeFeatures(observation_space, n_rays, braking) if log_rays else None
-        super().__init__(observation_space, features_dim=2 * (size if single is None else single.features_dim))
-        self.single = single
+        super().__init__(observation_space, features_dim=2 * (size + n_rays if log_rays else size))
+        self.single = LogRangeFeatures(observation_space, n_rays) if log_rays else None
         order, sign = sonar_mirror(n_rays, include_pose)
         self.register_buffer("order", torch.as_tensor(order))
         self.register_buffer("sign", torch.as_tensor(sign))
@@ -173,25 +125,18 @@ def policy_class(config: AgentConfig) -> type[ActorCriticPolicy]:
 
 def policy_kwargs(config: AgentConfig) -> dict:
     """The stable-baselines3 policy layout: separate actor and critic MLPs with leaky ReLU, fed
-    the observation as it is or (``ray_features = "log"``) with :class:`LogRangeFeatures`, or
-    (``"log+braking"``) with its :class:`BrakingDemand` too; with ``mirror_symmetric``, the pair
-    of it and its mirror image (:class:`MirrorPairFeatures`)."""
+    the observation as it is or (``ray_features = "log"``) with :class:`LogRangeFeatures`;
+    with ``mirror_symmetric``, the pair of it and its mirror image (:class:`MirrorPairFeatures`)."""
     sizes = list(config.hidden_sizes)
     kwargs = {"net_arch": {"pi": sizes, "vf": sizes}, "activation_fn": nn.LeakyReLU,
               "log_std_init": config.log_std_init}
-    angles = ray_angles(config.ray_angles)
-    log_rays = config.ray_features in ("log", "log+braking")
-    braking = None
-    if config.ray_features == "log+braking":
-        env = config.env_config()
-        braking = BrakingDemandSpec(angles, env.max_range_m, env.speed_scale_mps)
+    n_rays = len(ray_angles(config.ray_angles))
     if config.mirror_symmetric:
         kwargs.update(features_extractor_class=MirrorPairFeatures,
-                      features_extractor_kwargs={"n_rays": len(angles), "include_pose": config.include_pose,
-                                                 "log_rays": log_rays, "braking": braking})
-    elif log_rays:
-        kwargs.update(features_extractor_class=LogRangeFeatures,
-                      features_extractor_kwargs={"n_rays": len(angles), "braking": braking})
+                      features_extractor_kwargs={"n_rays": n_rays, "include_pose": config.include_pose,
+                                                 "log_rays": config.ray_features == "log"})
+    elif config.ray_features == "log":
+        kwargs.update(features_extractor_class=LogRangeFeatures, features_extractor_kwargs={"n_rays": n_rays})
     return kwargs
 
 

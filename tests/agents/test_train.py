@@ -9,9 +9,8 @@ from stable_baselines3 import PPO
 import racing
 from racing.agents.checkpoint import CheckpointError, read_metadata, read_policy_state, save_checkpoint
 from racing.agents.config import AgentConfig
-from racing.agents.policy import BrakingDemand, BrakingDemandSpec, SonarAgent
+from racing.agents.policy import SonarAgent
 from racing.agents.train import TrainingDiverged, train_agent
-from racing.sim.sensors import ray_angles
 
 SMOKE = AgentConfig(total_steps=2048, n_envs=2, n_steps=256, batch_size=256, n_epochs=2, procedural=True,
                     procedural_tracks=2, eval_every_steps=1024, checkpoint_every_steps=1024, eval_episodes=1,
@@ -125,9 +124,8 @@ def test_broken_checkpoints_are_named(trained, tmp_path):
         read_metadata(future)
 
 
-@pytest.mark.parametrize("ray_features", ["log", "log+braking"])
-def test_log_ray_features_train_load_back_and_stay_differentiable(tmp_path, ray_features):
-    config = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 1024, "ray_features": ray_features,
+def test_log_ray_features_train_load_back_and_stay_differentiable(tmp_path):
+    config = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 1024, "ray_features": "log",
                                     "procedural": False})
     result = train_agent(config, tmp_path, progress=False)
     agent = SonarAgent.load(result.last_path)
@@ -135,12 +133,8 @@ def test_log_ray_features_train_load_back_and_stay_differentiable(tmp_path, ray_
     expected, _ = PPO.load(result.last_path, device="cpu").predict(observations, deterministic=True)
     np.testing.assert_array_equal(agent.actions(observations), expected)
     features = agent.policy.extract_features(torch.as_tensor(observations), agent.policy.pi_features_extractor)
-    assert features.shape == (16, 21 + (38 if ray_features == "log+braking" else 19))
-    assert torch.allclose(features[:, 21:40], torch.log(torch.as_tensor(observations[:, :19])) / -np.log(0.005))
-    if ray_features == "log+braking":
-        env = config.env_config()
-        demand = BrakingDemand(BrakingDemandSpec(ray_angles(config.ray_angles), env.max_range_m, env.speed_scale_mps))
-        assert torch.allclose(features[:, 40:], demand(torch.as_tensor(observations)))
+    assert features.shape == (16, 21 + 19)
+    assert torch.allclose(features[:, 21:], torch.log(torch.as_tensor(observations[:, :19])) / -np.log(0.005))
     assert np.all(np.isfinite(agent.action_jacobian(observations)))
     with pytest.raises(CheckpointError, match="ray_features"):
         train_agent(SMOKE, tmp_path / "other", resume=result.last_path, progress=False)
@@ -155,12 +149,12 @@ def mirrored(observations: np.ndarray, n_rays: int, include_pose: bool) -> np.nd
     return image
 
 
-@pytest.mark.parametrize("include_pose, ray_features", [(False, "log"), (True, "log"), (False, "log+braking")])
-def test_mirror_symmetric_agent_steers_the_mirror_image_the_other_way(tmp_path, include_pose, ray_features):
+@pytest.mark.parametrize("include_pose", [False, True])
+def test_mirror_symmetric_agent_steers_the_mirror_image_the_other_way(tmp_path, include_pose):
     """Trained, saved and loaded back, the actor of ``mirror_symmetric`` is equivariant: the mirror
     image of an observation gets the same acceleration and the opposite steering, exactly."""
     config = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 1024, "procedural": False, "use_sde": True,
-                                    "ray_features": ray_features, "mirror_symmetric": True,
+                                    "ray_features": "log", "mirror_symmetric": True,
                                     "include_pose": include_pose}, "test")
     agent = SonarAgent.load(train_agent(config, tmp_path, progress=False).last_path)
     n_features = 21 + (2 if include_pose else 0)
