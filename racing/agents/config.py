@@ -65,6 +65,7 @@ class AgentConfig:
     start_braking_share: float = 0.0  # of start_anywhere starts, in the braking zone of a tight turn (TrackEnvConfig)
     tight_turn_radius_m: float = 25.0  # a turn tighter than this has a braking zone (TrackEnvConfig)
     braking_speed_floor_share: float = 0.0  # braking-zone starts arrive at [this share, 1] of the savable speed
+    tyre_grip_floor_share: float = 1.0  # each training episode's tyre grip is drawn from [this share, 1] of the car's
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     mirror_symmetric: bool = False  # the actor is mirror-equivariant (racing.agents.policy.MirrorSymmetricPolicy)
     mirror_share: float = 0.0  # share of training episodes shown mirrored (racing.envs.wrappers.MirroredEpisodes)
@@ -101,6 +102,8 @@ class AgentConfig:
             raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
         if not 0.0 <= self.braking_speed_floor_share <= 1.0:
             raise ConfigError(f"braking_speed_floor_share must be in [0, 1], not {self.braking_speed_floor_share}")
+        if not 0.0 < self.tyre_grip_floor_share <= 1.0:
+            raise ConfigError(f"tyre_grip_floor_share must be in (0, 1], not {self.tyre_grip_floor_share}")
         if not 0.0 <= self.mirror_share <= 1.0:
             raise ConfigError(f"mirror_share must be in [0, 1], not {self.mirror_share}")
         if (self.mirror_share > 0.0 or self.mirror_symmetric) and not mirror_symmetric(ray_angles(self.ray_angles)):
@@ -138,6 +141,7 @@ class AgentConfig:
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
                               tight_turn_radius_m=self.tight_turn_radius_m,
                               braking_speed_floor_share=self.braking_speed_floor_share,
+                              tyre_grip_floor_share=self.tyre_grip_floor_share,
                               action_change_penalty=self.action_change_penalty)
 
     def to_dict(self) -> dict:

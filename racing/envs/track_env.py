@@ -93,6 +93,7 @@ class TrackEnvConfig:
     braking_zone_m: float = 250.0  # the stretch before a tight turn such starts are drawn from
     braking_speed_floor_share: float = 0.0  # such starts' speed is drawn from [this share, 1] of their cap
     tight_turn_radius_m: float = 25.0  # a centre-line radius below this makes a turn tight
+    tyre_grip_floor_share: float = 1.0  # each episode's tyre grip is drawn from [this share, 1] of car.tyre_grip
     car: CarParams = field(default_factory=CarParams)
     world: WorldConfig = field(default_factory=WorldConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -141,6 +142,9 @@ class TrackEnv(gym.Env):
     ``braking_speed_floor_share`` draws those starts' speed between that share of the cap (or of
     ``start_speed_max_mps`` where it is lower) and the cap itself: the car arrives near the
     fastest speed it can still save, where the braking point decides the turn.
+    With ``tyre_grip_floor_share`` below 1 each episode's tyre grip is drawn from [that share, 1]
+    of ``car.tyre_grip`` (the start speed caps use the drawn grip): for training, a policy that
+    cannot tell the grip from its sensors learns to brake with a margin.
 
     ## Episode Termination
     Terminated when the car's footprint leaves the drivable surface (road and kerbs), when it
@@ -192,6 +196,8 @@ class TrackEnv(gym.Env):
             raise ValueError(f"start_braking_share must be in [0, 1], not {c.start_braking_share}")
         if not 0.0 <= c.braking_speed_floor_share <= 1.0:
             raise ValueError(f"braking_speed_floor_share must be in [0, 1], not {c.braking_speed_floor_share}")
+        if not 0.0 < c.tyre_grip_floor_share <= 1.0:
+            raise ValueError(f"tyre_grip_floor_share must be in (0, 1], not {c.tyre_grip_floor_share}")
         if not (c.braking_zone_m > 0.0 and c.tight_turn_radius_m > 0.0):
             raise ValueError(f"braking_zone_m ({c.braking_zone_m}) and tight_turn_radius_m ({c.tight_turn_radius_m}) "
                              "must be positive")
@@ -300,6 +306,9 @@ class TrackEnv(gym.Env):
         index = int(round((s0 % track.length_m) / track.length_m * track.n_points)) % track.n_points
         x, y = track.xy_m[index] + track.normal[index] * lateral
         tx, ty = track.tangent[index]
+        if c.tyre_grip_floor_share < 1.0:
+            grip = float(rng.uniform(c.tyre_grip_floor_share, 1.0)) * c.car.tyre_grip
+            self.car = Car(replace(c.car, tyre_grip=grip), c.physics_hz)
         speed = options.get("start_speed_mps", self._draw_start_speed(track, index, rng, braking_start))
         self.car.reset(float(x), float(y), math.atan2(ty, tx) + yaw_offset, float(speed))
         self._pose = self._locator.reset(index, float(x), float(y), self.car.state.yaw)
@@ -330,7 +339,7 @@ class TrackEnv(gym.Env):
         if c.start_speed_max_mps <= c.start_speed_mps:
             return c.start_speed_mps
         spacing_m = track.length_m / track.n_points
-        grip_mps2 = c.start_speed_grip_share * c.car.tyre_grip * GRAVITY_MPS2
+        grip_mps2 = c.start_speed_grip_share * self.car.params.tyre_grip * GRAVITY_MPS2
         lookahead_m = max(c.start_speed_lookahead_m, c.braking_zone_m) if braking_start else c.start_speed_lookahead_m
         steps = np.arange(int(lookahead_m / spacing_m) + 1)
         curvature = np.abs(track.curvature[(index + steps) % track.n_points])

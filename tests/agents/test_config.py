@@ -30,6 +30,7 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"start_braking_share": 1.5}, "start_braking_share must be in \\[0, 1\\]"),
     ({"target_kl": 0.0}, "target_kl must be positive or absent"),
     ({"tight_turn_radius_m": 0.0}, "tight_turn_radius_m must be positive"),
+    ({"tyre_grip_floor_share": 1.2}, "tyre_grip_floor_share must be in \\(0, 1\\]"),
     ({"mirror_share": 1.5}, "mirror_share must be in \\[0, 1\\]"),
     ({"mirror_share": 0.5, "ray_angles": [0.0, 10.0, 30.0]}, "mirror_share and mirror_symmetric need ray angles symmetric"),
     ({"mirror_symmetric": True, "ray_angles": [-10.0, 0.0, 30.0]}, "need ray angles symmetric"),

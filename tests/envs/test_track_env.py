@@ -235,10 +235,10 @@ def test_a_drawn_start_speed_stays_below_the_grip_of_the_turn_ahead():
     eval_env.close()
 
 
-def braking_start_config(floor_share: float) -> TrackEnvConfig:
+def braking_start_config(floor_share: float, grip_floor_share: float = 1.0) -> TrackEnvConfig:
     """Every start in the braking zone of a tight turn, at up to 60 m/s."""
     return TrackEnvConfig(start_anywhere=True, start_speed_max_mps=60.0, start_braking_share=1.0,
-                          braking_speed_floor_share=floor_share)
+                          braking_speed_floor_share=floor_share, tyre_grip_floor_share=grip_floor_share)
 
 
 @pytest.mark.parametrize("floor_share", [0.0, 1.0])
@@ -282,6 +282,43 @@ def test_braking_speed_floor_draws_starts_near_the_fastest_that_can_be_saved():
     assert np.all(at_cap[:, 2] >= uniform[:, 2] - 1e-9)  # the cap is the fastest any start gets
     assert np.all(near_cap[:, 2] >= 0.8 * at_cap[:, 2] - 1e-9) and np.all(near_cap[:, 2] <= at_cap[:, 2] + 1e-9)
     assert np.mean(at_cap[:, 2] - uniform[:, 2]) > 5.0
+
+
+def test_tyre_grip_is_drawn_per_episode_from_its_floor_and_evaluation_keeps_the_cars():
+    config = TrackEnvConfig(tyre_grip_floor_share=0.75)
+    env = TrackEnv(track="meadow", config=config)
+    grips = []
+    for seed in range(20):
+        env.reset(seed=seed)
+        grips.append(env.unwrapped.car.params.tyre_grip)
+    env.reset(seed=3)
+    assert env.unwrapped.car.params.tyre_grip == grips[3]  # same seed, same grip
+    mu = config.car.tyre_grip
+    assert min(grips) >= 0.75 * mu and max(grips) <= mu and np.ptp(grips) > 0.15 * mu
+    env.close()
+    nominal = TrackEnv(track="meadow")
+    nominal.reset(seed=3)
+    assert nominal.unwrapped.car.params.tyre_grip == mu
+    nominal.close()
+    eval_env = make_eval_env(CentreLineDriver(env_config=config), "meadow", EpisodeCap(max_laps=1))
+    eval_env.reset(seed=3)
+    assert eval_env.unwrapped.car.params.tyre_grip == mu  # evaluated on the car's own grip
+    eval_env.close()
+    low, nominal = (TrackEnv(track="procedural:circuit:7", config=braking_start_config(1.0, share)) for share in (0.75, 1.0))
+    for seed in range(20):  # braking starts at the cap: the cap is the drawn grip's, v ~ sqrt(mu)
+        low.reset(seed=seed)
+        nominal.reset(seed=seed)
+        ratio = np.sqrt(low.unwrapped.car.params.tyre_grip / mu)
+        assert (low.unwrapped.car.state.x, low.unwrapped.car.state.y) == (nominal.unwrapped.car.state.x,
+                                                                           nominal.unwrapped.car.state.y)
+        v_low, v_nominal = low.unwrapped.car.state.vx, nominal.unwrapped.car.state.vx
+        assert v_low <= v_nominal + 1e-9
+        if v_nominal < 60.0:  # not held at start_speed_max_mps
+            assert v_low == pytest.approx(v_nominal * ratio)
+    low.close()
+    nominal.close()
+    with pytest.raises(ValueError, match="tyre_grip_floor_share must be in"):
+        TrackEnv(track="meadow", config=TrackEnvConfig(tyre_grip_floor_share=0.0))
 
 
 def test_action_change_penalty_is_a_reward_part():
