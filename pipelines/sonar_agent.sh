@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Recipe of models/sonar-agent, in two stages:
-#   1. train from scratch with rays packed at the front and a mirror-equivariant actor; keep the
-#      best on the training-time eval tracks;
-#   2. fine-tune it with braking-zone starts before turns under 25 m, near the fastest speed that
-#      can still be saved, and `tightening` tracks in the pool, keeping every evaluated policy, and
-#      choose the one that drives furthest on 65 held-out tracks (the dev track and fresh
-#      procedural seeds of four styles, none trained on, none a test track);
+#   1. train from scratch with rays packed at the front and a mirror-equivariant actor, on a pool
+#      of four procedural styles; keep the best on the training-time eval tracks;
+#   2. fine-tune it, with another seed, with braking-zone starts before turns under 25 m, near the
+#      fastest speed that can still be saved, keeping every evaluated policy, and choose the one
+#      that drives furthest on 65 held-out tracks (the dev track and fresh procedural seeds of
+#      four styles, none trained on, none a test track);
 # then evaluate it on every track.
 set -euo pipefail
 cd "$(dirname "$0")/.."
