@@ -144,7 +144,7 @@ class TrackEnv(gym.Env):
     fastest speed it can still save, where the braking point decides the turn.
     With ``tyre_grip_floor_share`` below 1 each episode's tyre grip is drawn from [that share, 1]
     of ``car.tyre_grip`` (the start speed caps use the drawn grip): for training, a policy that
-    cannot tell the grip from its sensors learns to brake with a margin.
+    cannot tell the grip from its sensors should learn to brake with a margin.
 
     ## Episode Termination
     Terminated when the car's footprint leaves the drivable surface (road and kerbs), when it
