@@ -79,8 +79,8 @@ def tracks_generate(
     split: str = typer.Option("train", help="train, dev or test."),
     style: str = typer.Option("flowing", help="flowing, technical (hairpins, chicanes), circuit (straights "
                               "into corners down to hairpins, like a real circuit), tightening (circuit, its "
-                              "hairpins entered through a bend) or varying (circuit, its width varying along "
-                              "the lap)."),
+                              "hairpins entered through a bend), varying (circuit, its width varying along "
+                              "the lap) or hairpin (varying, long straights run on into hairpins of 140-180°)."),
 ) -> None:
     """Write a procedurally generated track."""
     try:

@@ -30,7 +30,9 @@ STYLES = {
 CIRCUIT = "circuit"  # straights joined by arcs, like a real circuit: long braking zones into hairpins
 TIGHTENING = "tightening"  # the circuit style, its sharp turns entered through a gentle one: a turn that tightens
 VARYING = "varying"  # the circuit style with widths that vary along the lap and between the sides, as real circuits'
-STYLE_NAMES = (*STYLES, CIRCUIT, TIGHTENING, VARYING)
+HAIRPIN = "hairpin"  # the varying style with long straights run on into hairpins of 140-180°
+STYLE_NAMES = (*STYLES, CIRCUIT, TIGHTENING, VARYING, HAIRPIN)
+CIRCUIT_STYLES = (CIRCUIT, TIGHTENING, VARYING, HAIRPIN)
 VARYING_HALF_WIDTH_M = (3.5, 11.5)  # the imported real circuits' half widths run 3.5-11.2 m
 CIRCUIT_SAMPLE_M = 5.0  # spacing of the generated centre-line points (the racetrack-database's)
 
@@ -50,6 +52,29 @@ def _with_chicanes(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray
         out += [entry, entry + along * jog_length / 3 + left * offset,
                 entry + along * 2 * jog_length / 3 + left * offset, entry + along * jog_length]
     return np.array(out)
+
+
+def _with_hairpins(vertices: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Run about 80% of the straights of 300 m or more on past their corner, 0-120 m, into a hairpin.
+
+    The hairpin turns 140-180° towards the side the corner turned, and its leg back runs 120-320 m
+    to the next corner. Real circuits have such turns at the end of their longest straights; the
+    polygon's corners alone turn past 140° in under 2% of cases. Returns the new vertices and which
+    of them are hairpin tips.
+    """
+    lengths, _, incoming, turns = _corners(vertices)
+    out, tips = [], []
+    for corner, along, incoming_length, turn in zip(vertices, incoming, np.roll(lengths, 1), turns):
+        if incoming_length < 300.0 or rng.random() > 0.8:
+            out.append(corner)
+            tips.append(False)
+            continue
+        hairpin = np.sign(turn) * np.radians(rng.uniform(140.0, 180.0))
+        back = np.array([[np.cos(hairpin), -np.sin(hairpin)], [np.sin(hairpin), np.cos(hairpin)]]) @ along
+        tip = corner + along * rng.uniform(0.0, 120.0)
+        out += [tip, tip + back * rng.uniform(120.0, 320.0)]
+        tips += [True, False]
+    return np.array(out), np.array(tips)
 
 
 def _corners(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -83,13 +108,15 @@ def _tightening_corners(vertices: np.ndarray, rng: np.random.Generator) -> tuple
     return np.array(out), np.array(tight_exit)
 
 
-def _circuit_centre_line(rng: np.random.Generator, tightening: bool = False) -> tuple[np.ndarray, float]:
+def _circuit_centre_line(rng: np.random.Generator, tightening: bool = False,
+                         hairpins: bool = False) -> tuple[np.ndarray, float]:
     """A polygon with jittered, sometimes re-entrant corners, each rounded by an arc.
 
     Corner radii run from 1.2 half widths (a hairpin) to 60 m; re-entrant corners turn the other
     way, which gives chicanes and turns of more than 150°. With ``tightening``, sharp turns are
     entered through a gentle one (radius 40–80 m) and end in a hairpin of 1.2–1.6 half widths:
-    a turn that tightens as it goes. Returns the points and the half width.
+    a turn that tightens as it goes. With ``hairpins``, long straights run on into a hairpin of
+    140-180° and 1.2-1.6 half widths (:func:`_with_hairpins`). Returns the points and the half width.
     """
     n = int(rng.integers(5, 11))
     angles = 2.0 * np.pi * (np.arange(n) + rng.uniform(-0.3, 0.3, n)) / n
@@ -101,9 +128,14 @@ def _circuit_centre_line(rng: np.random.Generator, tightening: bool = False) -> 
     if tightening:
         vertices, tight_exit = _tightening_corners(vertices, rng)
         n = len(vertices)
+    if hairpins:
+        vertices, tips = _with_hairpins(vertices, rng)
+        n = len(vertices)
     lengths, directions, incoming, turns = _corners(vertices)
     half_tan = np.maximum(np.tan(np.abs(turns) / 2.0), 1e-9)
-    if tight_exit is None:
+    if hairpins:
+        radii_m = np.where(tips, rng.uniform(1.2 * half_width, 1.6 * half_width, n), rng.uniform(1.2 * half_width, 60.0, n))
+    elif tight_exit is None:
         radii_m = rng.uniform(1.2 * half_width, 60.0, n)
     else:
         gentle_entry = np.roll(tight_exit, -1)
@@ -169,8 +201,10 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
     ``style`` is ``"flowing"`` (sweeping turns, 10–15 m wide), ``"technical"`` (more and tighter
     turns, down to hairpins) or ``"circuit"`` (straights of up to 1 km into corners from 60 m
     radius down to hairpins, 8–14 m wide, like the imported real circuits), ``"tightening"``
-    (``"circuit"`` with sharp turns entered through a gentle one) or ``"varying"`` (``"circuit"``
-    with widths that vary along the lap and between the sides, 7–23 m; see :func:`_varying_widths`). Draws that fail the
+    (``"circuit"`` with sharp turns entered through a gentle one), ``"varying"`` (``"circuit"``
+    with widths that vary along the lap and between the sides, 7–23 m; see :func:`_varying_widths`)
+    or ``"hairpin"`` (``"varying"`` with long straights run on into hairpins of 140–180°; see
+    :func:`_with_hairpins`). Draws that fail the
     track checks (crossings, folds, overlaps) are redrawn from the same generator; either
     direction of travel is equally likely.
     """
@@ -178,19 +212,19 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
         raise TrackError(f"procedural-{seed}", f"unknown style {style!r}; styles are {', '.join(STYLE_NAMES)}")
     rng = np.random.default_rng(seed)
     for _ in range(MAX_ATTEMPTS):
-        if style in (CIRCUIT, TIGHTENING, VARYING):
-            points, half_width = _circuit_centre_line(rng, tightening=style == TIGHTENING)
+        if style in CIRCUIT_STYLES:
+            points, half_width = _circuit_centre_line(rng, tightening=style == TIGHTENING, hairpins=style == HAIRPIN)
         else:
             points = _spline_centre_line(rng, STYLES[style])
         if rng.random() < 0.5:
             points = points[::-1]
         points = np.roll(points, -int(rng.integers(len(points))), axis=0)
-        if style in (CIRCUIT, TIGHTENING, VARYING):
+        if style in CIRCUIT_STYLES:
             min_radius_m, max_length_m = 1.1 * half_width, 6000.0
         else:
             half_width = rng.uniform(5.0, 7.5)
             min_radius_m, max_length_m = STYLES[style].min_turn_radius_widths * half_width, 5000.0
-        width_left_m, width_right_m = (_varying_widths(points, rng) if style == VARYING
+        width_left_m, width_right_m = (_varying_widths(points, rng) if style in (VARYING, HAIRPIN)
                                        else (np.array(half_width), np.array(half_width)))
         spec = TrackSpec(
             name=f"procedural-{seed}" if style == "flowing" else f"procedural-{style}-{seed}",
@@ -202,7 +236,7 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
             smoothing_m=0.0,
         )
         try:
-            if style == VARYING:  # the inside of a hairpin narrows to a point, as in the imports
+            if style in (VARYING, HAIRPIN):  # the inside of a hairpin narrows to a point, as in the imports
                 spec, _ = fit_widths_to_turns(spec, spec.name)
             track = build_track(spec, spec.name)
         except TrackError:

@@ -138,3 +138,29 @@ def test_varying_style_widths_wander_along_the_lap_and_between_the_sides():
 def test_a_seed_that_needs_hundreds_of_draws_still_generates():
     track = build_track(generate_track_spec(358, style="technical"), "technical-358")  # over 200 draws
     assert 2000 <= track.length_m <= 5000
+
+
+def _turn_angles_deg(track) -> np.ndarray:
+    """The angle turned over ±60 m around each point tighter than 15 m radius that is a local apex."""
+    curvature, spacing_m = track.curvature, track.length_m / track.n_points
+    window = int(60 / spacing_m)
+    apexes = [i for i in np.flatnonzero(np.abs(curvature) > 1.0 / 15.0)
+              if np.abs(curvature[i]) >= np.abs(curvature[np.arange(i - window, i + window) % track.n_points]).max()]
+    return np.array([abs(np.degrees(curvature[np.arange(i - window, i + window) % track.n_points].sum() * spacing_m))
+                     for i in apexes])
+
+
+def test_hairpin_style_runs_straights_into_hairpins_and_is_seeded():
+    a, b = generate_track_spec(6, style="hairpin"), generate_track_spec(6, style="hairpin")
+    assert np.array_equal(a.centerline_m, b.centerline_m) and np.array_equal(a.width_left_m, b.width_left_m)
+    counts = {}
+    for style in ("varying", "hairpin"):
+        angles = []
+        for seed in range(10):
+            track = build_track(generate_track_spec(seed, style=style), style)
+            assert 2000 <= track.length_m <= 6000
+            width = track.width_left_m + track.width_right_m
+            assert 7.0 <= width.min() and width.max() <= 23.0
+            angles.extend(_turn_angles_deg(track))
+        counts[style] = int(np.sum(np.array(angles) > 140.0))
+    assert counts["hairpin"] >= 8 and counts["hairpin"] > 4 * max(counts["varying"], 1), counts
