@@ -233,7 +233,8 @@ def select_agent_command(
         document = {"tracks": sources, "episodes": episodes, "seed": seed, "max_laps": max_laps,
                     "best": str(best.path),
                     "checkpoints": [{"path": str(s.path), "num_timesteps": s.num_timesteps, "mean_m": s.mean_m,
-                                     "min_m": s.min_m, "tracks_lapped": s.tracks_lapped} for s in scores]}
+                                     "min_m": s.min_m, "tracks_lapped": s.tracks_lapped,
+                                     "track_means_m": list(s.track_means_m)} for s in scores]}
         atomic_write_text(json_out, json.dumps(document, indent=1) + "\n")
         typer.echo(f"wrote {json_out}")
     if out is not None:

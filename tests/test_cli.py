@@ -1,6 +1,7 @@
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from racing.cli import app
@@ -97,6 +98,7 @@ def test_select_agent_keeps_the_checkpoint_that_drives_furthest(tmp_path, circle
     assert chosen.read_bytes() == SHIPPED_AGENT.read_bytes()
     scores = {Path(c["path"]).name: c for c in json.loads(report.read_text())["checkpoints"]}
     assert scores["agent.zip"]["mean_m"] > scores["last.zip"]["mean_m"] and scores["agent.zip"]["tracks_lapped"] == 1
+    assert all(c["track_means_m"] == [pytest.approx(c["mean_m"], abs=0.1)] for c in scores.values())
     result = runner.invoke(app, ["select-agent", str(SHIPPED_AGENT), "--tracks", "switchback"])
     assert result.exit_code == 2 and "test track cannot select" in result.output
     result = runner.invoke(app, ["select-agent", str(tmp_path / "missing.zip"), "--tracks", "meadow"])

@@ -27,6 +27,7 @@ class CheckpointScore:
     min_m: float
     tracks_lapped: int  # selection tracks with at least one full lap
     tracks: int
+    track_means_m: tuple[float, ...] = ()  # mean distance on each selection track, in their order
 
     @property
     def key(self) -> tuple[float, float]:
@@ -44,8 +45,10 @@ def score_checkpoints(paths: Sequence[str | Path], tracks: Sequence[str], episod
         results = evaluate(partial(SonarAgent.load, Path(path)), list(tracks), episodes, seed, cap, workers, progress)
         distances = np.array([r.distance_m for r in results])
         lapped = {r.track for r in results if r.laps >= 1}
+        track_means = distances.reshape(len(tracks), episodes).mean(axis=1)  # results come in task order
         scores.append(CheckpointScore(Path(path), steps, round(float(distances.mean()), 1),
-                                      round(float(distances.min()), 1), len(lapped), len(tracks)))
+                                      round(float(distances.min()), 1), len(lapped), len(tracks),
+                                      tuple(round(float(m), 1) for m in track_means)))
     return scores
 
 
