@@ -59,8 +59,8 @@ def _with_hairpins(vertices: np.ndarray, rng: np.random.Generator) -> tuple[np.n
 
     The hairpin turns 140-180° towards the side the corner turned, and its leg back runs 120-320 m
     to the next corner. Real circuits have such turns at the end of their longest straights; the
-    polygon's corners alone turn past 140° in under 2% of cases. Returns the new vertices and which
-    of them are hairpin tips.
+    other circuit styles' corners hardly ever turn past 140°. Returns the new vertices and which of
+    them are hairpin tips.
     """
     lengths, _, incoming, turns = _corners(vertices)
     out, tips = [], []
