@@ -66,7 +66,6 @@ class AgentConfig:
     tight_turn_radius_m: float = 25.0  # a turn tighter than this has a braking zone (TrackEnvConfig)
     braking_speed_floor_share: float = 0.0  # braking-zone starts arrive at [this share, 1] of the savable speed
     tyre_grip_floor_share: float = 1.0  # each training episode's tyre grip is drawn from [this share, 1] of the car's
-    edge_margin_m: float = 0.0  # training episodes end this far inside the road edges (TrackEnvConfig)
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     mirror_symmetric: bool = False  # the actor is mirror-equivariant (racing.agents.policy.MirrorSymmetricPolicy)
     mirror_share: float = 0.0  # share of training episodes shown mirrored (racing.envs.wrappers.MirroredEpisodes)
@@ -142,7 +141,7 @@ class AgentConfig:
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
                               tight_turn_radius_m=self.tight_turn_radius_m,
                               braking_speed_floor_share=self.braking_speed_floor_share,
-                              tyre_grip_floor_share=self.tyre_grip_floor_share, edge_margin_m=self.edge_margin_m,
+                              tyre_grip_floor_share=self.tyre_grip_floor_share,
                               action_change_penalty=self.action_change_penalty)
 
     def to_dict(self) -> dict:

@@ -80,7 +80,6 @@ class TrackEnvConfig:
     stuck_min_progress_m: float = 1.0
     max_backward_m: float = 10.0  # driving this far back from the best point ends the episode
     off_track_terminates: bool = True  # False: drive on until a barrier is hit
-    edge_margin_m: float = 0.0  # off-track already this far inside each road edge (training margin)
     max_laps: int | None = None  # truncate once this many laps are complete
     start_jitter_s_m: float = 10.0  # start up to this far past the start line
     start_anywhere: bool = False  # start at a uniformly drawn point of the lap instead (training variety)
@@ -148,8 +147,7 @@ class TrackEnv(gym.Env):
     cannot tell the grip from its sensors should learn to brake with a margin.
 
     ## Episode Termination
-    Terminated when the car's footprint leaves the drivable surface (road and kerbs; with
-    ``edge_margin_m``, a road that much narrower on each side, for training a margin), when it
+    Terminated when the car's footprint leaves the drivable surface (road and kerbs), when it
     touches a barrier (only reachable with ``off_track_terminates=False``), when it made no new
     progress for ``stuck_timeout_s``, or when it is ``max_backward_m`` behind its best point;
     ``info["termination"]`` says which. Truncated after ``max_laps`` laps
@@ -200,8 +198,6 @@ class TrackEnv(gym.Env):
             raise ValueError(f"braking_speed_floor_share must be in [0, 1], not {c.braking_speed_floor_share}")
         if not 0.0 < c.tyre_grip_floor_share <= 1.0:
             raise ValueError(f"tyre_grip_floor_share must be in (0, 1], not {c.tyre_grip_floor_share}")
-        if c.edge_margin_m < 0.0:
-            raise ValueError(f"edge_margin_m must be at least 0, not {c.edge_margin_m}")
         if not (c.braking_zone_m > 0.0 and c.tight_turn_radius_m > 0.0):
             raise ValueError(f"braking_zone_m ({c.braking_zone_m}) and tight_turn_radius_m ({c.tight_turn_radius_m}) "
                              "must be positive")
@@ -404,8 +400,7 @@ class TrackEnv(gym.Env):
         ext = self._half_length * abs(math.sin(pose.angle_rad)) + self._half_width * abs(math.cos(pose.angle_rad))
         left_reach = pose.lateral_m + ext
         right_reach = pose.lateral_m - ext
-        margin = c.edge_margin_m
-        if left_reach > pose.left_edge_m - margin or right_reach < margin - pose.right_edge_m:
+        if left_reach > pose.left_edge_m or right_reach < -pose.right_edge_m:
             if c.off_track_terminates:
                 return "off_track"
             i = pose.index

@@ -63,7 +63,7 @@ def make_eval_env(driver: Driver, track: str, cap: EpisodeCap, render_mode: str 
     """The env ``driver`` was trained in, from the start line, with the car's own grip and without
     sensor noise, capped by ``cap``."""
     config = replace(driver.env_config, max_laps=cap.max_laps, sensor_noise_std=0.0, start_anywhere=False,
-                     start_speed_max_mps=0.0, tyre_grip_floor_share=1.0, edge_margin_m=0.0)
+                     start_speed_max_mps=0.0, tyre_grip_floor_share=1.0)
     env = TrackEnv(track, observation=driver.observation, render_mode=render_mode, config=config)
     return TimeLimit(driver.wrap_env(env), max_episode_steps=int(round(cap.max_sim_time_s * config.control_hz)))
 

@@ -321,29 +321,6 @@ def test_tyre_grip_is_drawn_per_episode_from_its_floor_and_evaluation_keeps_the_
         TrackEnv(track="meadow", config=TrackEnvConfig(tyre_grip_floor_share=0.0))
 
 
-def test_edge_margin_ends_training_episodes_inside_the_edge_and_evaluation_uses_the_whole_road():
-    def first_step_end(config, gap_m):
-        """Start with the car's left side ``gap_m`` inside the left edge and stand still one step."""
-        env = TrackEnv(track="meadow", config=config)
-        env.reset(seed=0, options={"start_s_m": 100.0, "start_lateral_m": 0.0, "start_yaw_offset_rad": 0.0})
-        edge = env.unwrapped._pose.left_edge_m
-        env.reset(seed=0, options={"start_s_m": 100.0, "start_yaw_offset_rad": 0.0,
-                                   "start_lateral_m": edge - 0.5 * config.car.width_m - gap_m})
-        info = env.step(np.zeros(2, dtype=np.float32))[4]
-        env.close()
-        return info["termination"]
-
-    margin = TrackEnvConfig(edge_margin_m=0.5)
-    assert first_step_end(TrackEnvConfig(), 0.3) is None
-    assert first_step_end(margin, 0.3) == "off_track"
-    assert first_step_end(margin, 0.7) is None
-    eval_env = make_eval_env(CentreLineDriver(env_config=margin), "meadow", EpisodeCap(max_laps=1))
-    assert eval_env.unwrapped.config.edge_margin_m == 0.0
-    eval_env.close()
-    with pytest.raises(ValueError, match="edge_margin_m must be at least 0"):
-        TrackEnv(track="meadow", config=TrackEnvConfig(edge_margin_m=-0.1))
-
-
 def test_action_change_penalty_is_a_reward_part():
     env = TrackEnv(track="meadow", config=TrackEnvConfig(action_change_penalty=0.5))
     env.reset(seed=0)
