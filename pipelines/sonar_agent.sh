@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Recipe of models/sonar-agent, in two stages:
 #   1. train from scratch with rays packed at the front and a mirror-equivariant actor, on a pool
-#      of four procedural styles; keep the best on the training-time eval tracks;
+#      of four procedural styles (technical, circuit, tightening, hairpin); keep the best on the
+#      training-time eval tracks;
 #   2. fine-tune it, with another seed, with braking-zone starts before turns under 25 m, near the
 #      fastest speed that can still be saved, keeping every evaluated policy, and choose the one
-#      that drives furthest on 65 held-out tracks (the dev track and fresh procedural seeds of
-#      four styles, none trained on, none a test track);
+#      that drives furthest on 81 held-out tracks (the dev track and fresh procedural seeds of
+#      five styles, none trained on, none a test track);
 # then evaluate it on every track.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,6 +14,7 @@ cd "$(dirname "$0")/.."
 selection="meadow$(printf ',procedural:circuit:%d' {1000020..1000035})$(printf ',procedural:technical:%d' {1000040..1000047})"
 selection+="$(printf ',procedural:tightening:%d' {1000100..1000123})"
 selection+="$(printf ',procedural:varying:%d' {1000200..1000215})"
+selection+="$(printf ',procedural:hairpin:%d' {1000220..1000235})"
 
 racing train-agent --config pipelines/sonar_agent.toml --out runs/sonar-agent
 racing train-agent --config pipelines/sonar_agent_stage2.toml --out runs/sonar-agent-stage2 \
