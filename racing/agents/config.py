@@ -59,7 +59,6 @@ class AgentConfig:
     include_pose: bool = False  # add the angle to the track axis and the lateral position
     sensor_noise_std: float = 0.0  # training-time noise on the normalised rays
     termination_penalty: float = 20.0  # reward subtracted when a training episode terminates
-    stuck_penalty: float | None = None  # subtracted instead when it ends stuck (TrackEnvConfig); None: the same
     episode_steps: int = 6000  # training episode step limit (5 simulated minutes at 20 Hz)
     start_anywhere: bool = False  # training episodes start at a random point of the lap, not the start line
     start_speed_max_mps: float = 0.0  # training episodes start at a speed drawn up to this (see TrackEnvConfig)
@@ -146,8 +145,7 @@ class AgentConfig:
     def env_config(self) -> TrackEnvConfig:
         return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,
                               include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
-                              termination_penalty=self.termination_penalty, stuck_penalty=self.stuck_penalty,
-                              start_anywhere=self.start_anywhere,
+                              termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere,
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
                               tight_turn_radius_m=self.tight_turn_radius_m,
                               braking_speed_floor_share=self.braking_speed_floor_share,

@@ -75,7 +75,6 @@ class TrackEnvConfig:
     include_pose: bool = False  # append angle/pi and track_pos to the sonar vector
     speed_scale_mps: float = 50.0  # speeds are reported divided by this
     termination_penalty: float = 20.0  # subtracted from the reward when an episode terminates
-    stuck_penalty: float | None = None  # subtracted instead when it ends stuck; None: termination_penalty
     action_change_penalty: float = 0.0  # times the squared change of the action since the last step, subtracted
     stuck_timeout_s: float = 5.0  # no new progress for this long ends the episode
     stuck_min_progress_m: float = 1.0
@@ -125,9 +124,7 @@ class TrackEnv(gym.Env):
 
     ## Rewards
     Metres of progress along the centre line this step (negative when going back), minus
-    ``termination_penalty`` on the step that terminates (``stuck_penalty`` when it ends stuck:
-    a stall is only found ``stuck_timeout_s`` later, so a discounted learner finds a penalty
-    paid then cheaper than a crash now, and learns to stop where it fears to crash), minus ``action_change_penalty`` times
+    ``termination_penalty`` on the step that terminates, minus ``action_change_penalty`` times
     the squared change of the (clipped) action since the last step (0 by default; it discourages
     a policy that chatters between full left and full right). ``info`` has the parts:
     ``reward_progress``, ``reward_penalty`` and ``reward_smoothness``.
@@ -422,10 +419,7 @@ class TrackEnv(gym.Env):
         termination = self._termination(pose)
         truncation = "lap_limit" if c.max_laps is not None and self._laps >= c.max_laps and termination is None else None
         # reward
-        penalty = 0.0
-        if termination is not None:
-            penalty = -(c.stuck_penalty if termination == "stuck" and c.stuck_penalty is not None
-                        else c.termination_penalty)
+        penalty = -c.termination_penalty if termination is not None else 0.0
         smoothness = 0.0
         if c.action_change_penalty:
             smoothness = -c.action_change_penalty * float(np.sum((self._action - self._last_action) ** 2))

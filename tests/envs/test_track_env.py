@@ -91,16 +91,6 @@ def test_off_track_and_stuck_are_detected():
     env.reset(seed=0)
     info = hold_until_terminated(env, [0.0, -1.0])
     assert info["termination"] == "stuck" and info["sim_time_s"] == pytest.approx(5.05, abs=0.06)
-    assert info["reward_penalty"] == -env.config.termination_penalty
-
-
-def test_a_stall_can_cost_more_than_a_crash():
-    env = TrackEnv(track="meadow", config=TrackEnvConfig(termination_penalty=50.0, stuck_penalty=100.0))
-    env.reset(seed=0)
-    assert hold_until_terminated(env, [0.0, -1.0])["reward_penalty"] == -100.0  # stuck
-    env.reset(seed=0)
-    info = hold_until_terminated(env, [1.0, 1.0])
-    assert info["termination"] == "off_track" and info["reward_penalty"] == -50.0
 
 
 def test_barrier_contact_when_off_track_does_not_terminate():
