@@ -65,9 +65,6 @@ class AgentConfig:
     start_braking_share: float = 0.0  # of start_anywhere starts, in the braking zone of a tight turn (TrackEnvConfig)
     tight_turn_radius_m: float = 25.0  # a turn tighter than this has a braking zone (TrackEnvConfig)
     braking_speed_floor_share: float = 0.0  # braking-zone starts arrive at [this share, 1] of the savable speed
-    start_recovery_share: float = 0.0  # of start_anywhere starts, slow and askew in a tight turn (TrackEnvConfig)
-    recovery_speed_max_mps: float = 5.0  # such starts' speed is drawn up to this
-    recovery_yaw_deg: float = 40.0  # and their heading off the track axis up to this, either way
     tyre_grip_floor_share: float = 1.0  # each training episode's tyre grip is drawn from [this share, 1] of the car's
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     mirror_symmetric: bool = False  # the actor is mirror-equivariant (racing.agents.policy.MirrorSymmetricPolicy)
@@ -105,11 +102,6 @@ class AgentConfig:
             raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
         if not 0.0 <= self.braking_speed_floor_share <= 1.0:
             raise ConfigError(f"braking_speed_floor_share must be in [0, 1], not {self.braking_speed_floor_share}")
-        if not 0.0 <= self.start_recovery_share <= 1.0:
-            raise ConfigError(f"start_recovery_share must be in [0, 1], not {self.start_recovery_share}")
-        if self.recovery_speed_max_mps < 0.0 or not 0.0 <= self.recovery_yaw_deg <= 90.0:
-            raise ConfigError(f"recovery_speed_max_mps must be at least 0 ({self.recovery_speed_max_mps}) and "
-                              f"recovery_yaw_deg in [0, 90] ({self.recovery_yaw_deg})")
         if not 0.0 < self.tyre_grip_floor_share <= 1.0:
             raise ConfigError(f"tyre_grip_floor_share must be in (0, 1], not {self.tyre_grip_floor_share}")
         if not 0.0 <= self.mirror_share <= 1.0:
@@ -149,9 +141,6 @@ class AgentConfig:
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
                               tight_turn_radius_m=self.tight_turn_radius_m,
                               braking_speed_floor_share=self.braking_speed_floor_share,
-                              start_recovery_share=self.start_recovery_share,
-                              recovery_speed_max_mps=self.recovery_speed_max_mps,
-                              recovery_yaw_deg=self.recovery_yaw_deg,
                               tyre_grip_floor_share=self.tyre_grip_floor_share,
                               action_change_penalty=self.action_change_penalty)
 

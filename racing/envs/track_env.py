@@ -93,10 +93,6 @@ class TrackEnvConfig:
     braking_zone_m: float = 250.0  # the stretch before a tight turn such starts are drawn from
     braking_speed_floor_share: float = 0.0  # such starts' speed is drawn from [this share, 1] of their cap
     tight_turn_radius_m: float = 25.0  # a centre-line radius below this makes a turn tight
-    start_recovery_share: float = 0.0  # with start_anywhere: this share of starts is slow and askew in a tight turn
-    recovery_speed_max_mps: float = 5.0  # such starts' speed is drawn up to this
-    recovery_yaw_deg: float = 40.0  # and their heading off the track axis up to this, either way
-    recovery_edge_margin_m: float = 0.5  # their footprint at least this far inside the drivable edges
     tyre_grip_floor_share: float = 1.0  # each episode's tyre grip is drawn from [this share, 1] of car.tyre_grip
     car: CarParams = field(default_factory=CarParams)
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -149,11 +145,6 @@ class TrackEnv(gym.Env):
     With ``tyre_grip_floor_share`` below 1 each episode's tyre grip is drawn from [that share, 1]
     of ``car.tyre_grip`` (the start speed caps use the drawn grip): for training, a policy that
     cannot tell the grip from its sensors should learn to brake with a margin.
-    With ``start_recovery_share``, that share of the other ``start_anywhere`` starts is at a point
-    of a turn tighter than ``tight_turn_radius_m``, at up to ``recovery_speed_max_mps``, heading up
-    to ``recovery_yaw_deg`` off the track axis and anywhere across the road that keeps the
-    footprint ``recovery_edge_margin_m`` inside it (for training: a car that has scrubbed off its
-    speed in a hairpin, wide and askew, must drive on out of it rather than stop).
 
     ## Episode Termination
     Terminated when the car's footprint leaves the drivable surface (road and kerbs), when it
@@ -207,12 +198,6 @@ class TrackEnv(gym.Env):
             raise ValueError(f"braking_speed_floor_share must be in [0, 1], not {c.braking_speed_floor_share}")
         if not 0.0 < c.tyre_grip_floor_share <= 1.0:
             raise ValueError(f"tyre_grip_floor_share must be in (0, 1], not {c.tyre_grip_floor_share}")
-        if not 0.0 <= c.start_recovery_share <= 1.0:
-            raise ValueError(f"start_recovery_share must be in [0, 1], not {c.start_recovery_share}")
-        if c.recovery_speed_max_mps < 0.0 or not 0.0 <= c.recovery_yaw_deg <= 90.0 or c.recovery_edge_margin_m < 0.0:
-            raise ValueError(f"recovery_speed_max_mps ({c.recovery_speed_max_mps}) and recovery_edge_margin_m "
-                             f"({c.recovery_edge_margin_m}) must be at least 0, recovery_yaw_deg "
-                             f"({c.recovery_yaw_deg}) in [0, 90]")
         if not (c.braking_zone_m > 0.0 and c.tight_turn_radius_m > 0.0):
             raise ValueError(f"braking_zone_m ({c.braking_zone_m}) and tight_turn_radius_m ({c.tight_turn_radius_m}) "
                              "must be positive")
@@ -224,7 +209,6 @@ class TrackEnv(gym.Env):
         self.ray_angles_deg = resolve_ray_angles(c.ray_angles)
         self._tracks = self._track_sources(track)
         self._braking_zones: dict[str, np.ndarray] = {}  # per track: centre-line indices of braking zones
-        self._tight_turns: dict[str, np.ndarray] = {}  # per track: centre-line indices in tight turns
         self._client: BulletClient | None = None
         self._world: TrackWorld | None = None
         self._world_key: str | None = None
@@ -310,37 +294,22 @@ class TrackEnv(gym.Env):
         rng = self.np_random
         braking_start = (c.start_anywhere and c.start_braking_share > 0.0 and "start_s_m" not in options
                          and rng.uniform() < c.start_braking_share and len(self._braking_zone(key, track)) > 0)
-        recovery_start = (not braking_start and c.start_anywhere and c.start_recovery_share > 0.0
-                          and "start_s_m" not in options and rng.uniform() < c.start_recovery_share
-                          and len(self._tight_turn(key, track)) > 0)
         if braking_start:
             zone = self._braking_zone(key, track)
             s0 = float(track.s_m[zone[rng.integers(len(zone))]])
-        elif recovery_start:
-            tight = self._tight_turn(key, track)
-            s0 = float(track.s_m[tight[rng.integers(len(tight))]])
         else:
             s0 = options.get("start_s_m",
                              float(rng.uniform(0.0, track.length_m if c.start_anywhere else c.start_jitter_s_m)))
+        lateral = options.get("start_lateral_m", float(rng.uniform(-c.start_jitter_lateral_m, c.start_jitter_lateral_m)))
+        yaw_offset = options.get("start_yaw_offset_rad",
+                                 math.radians(float(rng.uniform(-c.start_jitter_yaw_deg, c.start_jitter_yaw_deg))))
         index = int(round((s0 % track.length_m) / track.length_m * track.n_points)) % track.n_points
-        if recovery_start:
-            yaw_offset = options.get("start_yaw_offset_rad",
-                                     math.radians(float(rng.uniform(-c.recovery_yaw_deg, c.recovery_yaw_deg))))
-            lateral = options.get("start_lateral_m", self._draw_recovery_lateral(index, yaw_offset, rng))
-        else:
-            lateral = options.get("start_lateral_m",
-                                  float(rng.uniform(-c.start_jitter_lateral_m, c.start_jitter_lateral_m)))
-            yaw_offset = options.get("start_yaw_offset_rad",
-                                     math.radians(float(rng.uniform(-c.start_jitter_yaw_deg, c.start_jitter_yaw_deg))))
         x, y = track.xy_m[index] + track.normal[index] * lateral
         tx, ty = track.tangent[index]
         if c.tyre_grip_floor_share < 1.0:
             grip = float(rng.uniform(c.tyre_grip_floor_share, 1.0)) * c.car.tyre_grip
             self.car = Car(replace(c.car, tyre_grip=grip), c.physics_hz)
-        if recovery_start:
-            speed = options.get("start_speed_mps", float(rng.uniform(0.0, c.recovery_speed_max_mps)))
-        else:
-            speed = options.get("start_speed_mps", self._draw_start_speed(track, index, rng, braking_start))
+        speed = options.get("start_speed_mps", self._draw_start_speed(track, index, rng, braking_start))
         self.car.reset(float(x), float(y), math.atan2(ty, tx) + yaw_offset, float(speed))
         self._pose = self._locator.reset(index, float(x), float(y), self.car.state.yaw)
         self._distance_m = 0.0
@@ -364,21 +333,6 @@ class TrackEnv(gym.Env):
                 zone |= np.roll(tight, -k)  # a tight point k steps ahead
             self._braking_zones[key] = np.flatnonzero(zone & ~tight)
         return self._braking_zones[key]
-
-    def _tight_turn(self, key: str, track: Track) -> np.ndarray:
-        """Indices of the centre-line points in a turn tighter than ``tight_turn_radius_m``."""
-        if key not in self._tight_turns:
-            self._tight_turns[key] = np.flatnonzero(np.abs(track.curvature) > 1.0 / self.config.tight_turn_radius_m)
-        return self._tight_turns[key]
-
-    def _draw_recovery_lateral(self, index: int, yaw_offset: float, rng: np.random.Generator) -> float:
-        """A lateral offset that keeps the footprint, turned ``yaw_offset``, the margin inside the
-        drivable edges at ``index`` (the centre line where the road is too narrow for that)."""
-        reach = (self._half_length * abs(math.sin(yaw_offset)) + self._half_width * abs(math.cos(yaw_offset))
-                 + self.config.recovery_edge_margin_m)
-        left = float(self._world.drivable_left_m[index]) - reach
-        right = float(self._world.drivable_right_m[index]) - reach
-        return float(rng.uniform(-right, left)) if left > 0.0 and right > 0.0 else 0.0
 
     def _draw_start_speed(self, track: Track, index: int, rng: np.random.Generator, braking_start: bool) -> float:
         c = self.config

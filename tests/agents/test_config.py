@@ -28,8 +28,6 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"learning_rate_final": 0.0}, "learning rates must be positive"),
     ({"start_speed_max_mps": -1.0}, "start_speed_max_mps must be at least 0"),
     ({"start_braking_share": 1.5}, "start_braking_share must be in \\[0, 1\\]"),
-    ({"start_recovery_share": 1.5}, "start_recovery_share must be in \\[0, 1\\]"),
-    ({"recovery_yaw_deg": 100.0}, "recovery_yaw_deg in \\[0, 90\\]"),
     ({"target_kl": 0.0}, "target_kl must be positive or absent"),
     ({"tight_turn_radius_m": 0.0}, "tight_turn_radius_m must be positive"),
     ({"tyre_grip_floor_share": 1.2}, "tyre_grip_floor_share must be in \\(0, 1\\]"),

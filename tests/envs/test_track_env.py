@@ -266,43 +266,6 @@ def test_braking_zone_starts_can_all_be_saved_by_braking_hard(floor_share):
         TrackEnv(track="meadow", config=TrackEnvConfig(braking_speed_floor_share=-0.1))
 
 
-def test_recovery_starts_are_slow_askew_on_the_road_in_tight_turns():
-    config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=50.0, start_recovery_share=1.0,
-                            recovery_speed_max_mps=4.0, recovery_yaw_deg=40.0)
-    env = TrackEnv(track="procedural:hairpin:4", config=config)
-    offsets, laterals = [], []
-    for seed in range(40):
-        obs, info = env.reset(seed=seed)
-        track, state = env.unwrapped.track, env.unwrapped.car.state
-        index = int(np.argmin(np.hypot(*(track.xy_m - (state.x, state.y)).T)))
-        assert abs(track.curvature[index]) > 1.0 / config.tight_turn_radius_m * 0.9, seed  # in a tight turn
-        assert 0.0 <= state.vx <= 4.0
-        offsets.append(np.degrees(info["angle_rad"]))
-        laterals.append(info["lateral_m"])
-        obs, reward, terminated, truncated, info = env.step(np.array([0.0, -1.0], dtype=np.float32))
-        assert not terminated, (seed, info["termination"])  # the whole footprint starts on the road
-    assert max(np.abs(offsets)) <= 40.0 + 6.0 and np.ptp(offsets) > 40.0  # askew both ways (to the nearest tangent)
-    assert np.ptp(laterals) > 4.0  # and across the road, not only on the centre line
-    env.reset(seed=3)
-    first = (env.unwrapped.car.state.x, env.unwrapped.car.state.yaw)
-    env.reset(seed=3)
-    assert (env.unwrapped.car.state.x, env.unwrapped.car.state.yaw) == first  # seeded
-    env.close()
-    plain = TrackEnv(track="procedural:hairpin:4", config=replace(config, start_recovery_share=0.0))
-    off = TrackEnv(track="procedural:hairpin:4", config=replace(config, start_recovery_share=0.0,
-                                                                 recovery_yaw_deg=10.0))
-    for seed in range(5):  # share 0 draws nothing: the other starts are as before
-        plain.reset(seed=seed)
-        off.reset(seed=seed)
-        assert plain.unwrapped.car.state == off.unwrapped.car.state
-    plain.close()
-    off.close()
-    with pytest.raises(ValueError, match="start_recovery_share must be in"):
-        TrackEnv(track="meadow", config=TrackEnvConfig(start_recovery_share=-0.1))
-    with pytest.raises(ValueError, match="recovery_yaw_deg"):
-        TrackEnv(track="meadow", config=TrackEnvConfig(recovery_yaw_deg=120.0))
-
-
 def test_braking_speed_floor_draws_starts_near_the_fastest_that_can_be_saved():
     def starts(floor_share):
         env = TrackEnv(track="procedural:circuit:7", config=braking_start_config(floor_share))
