@@ -80,7 +80,8 @@ def tracks_generate(
     style: str = typer.Option("flowing", help="flowing, technical (hairpins, chicanes), circuit (straights "
                               "into corners down to hairpins, like a real circuit), tightening (circuit, its "
                               "hairpins entered through a bend), varying (circuit, its width varying along "
-                              "the lap) or hairpin (varying, long straights run on into hairpins of 140-180°)."),
+                              "the lap), hairpin (varying, long straights run on into hairpins of 140-180°) or "
+                              "blind-hairpin (hairpin, each hairpin met out of a fast bend)."),
 ) -> None:
     """Write a procedurally generated track."""
     try:

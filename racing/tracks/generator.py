@@ -31,8 +31,10 @@ CIRCUIT = "circuit"  # straights joined by arcs, like a real circuit: long braki
 TIGHTENING = "tightening"  # the circuit style, its sharp turns entered through a gentle one: a turn that tightens
 VARYING = "varying"  # the circuit style with widths that vary along the lap and between the sides, as real circuits'
 HAIRPIN = "hairpin"  # the varying style with long straights run on into hairpins of 140-180°
-STYLE_NAMES = (*STYLES, CIRCUIT, TIGHTENING, VARYING, HAIRPIN)
-CIRCUIT_STYLES = (CIRCUIT, TIGHTENING, VARYING, HAIRPIN)
+BLIND_HAIRPIN = "blind-hairpin"  # the hairpin style, each hairpin met out of a fast bend: it comes into view late
+STYLE_NAMES = (*STYLES, CIRCUIT, TIGHTENING, VARYING, HAIRPIN, BLIND_HAIRPIN)
+CIRCUIT_STYLES = (CIRCUIT, TIGHTENING, VARYING, HAIRPIN, BLIND_HAIRPIN)
+HAIRPIN_STYLES = (HAIRPIN, BLIND_HAIRPIN)
 VARYING_HALF_WIDTH_M = (3.5, 11.5)  # the imported real circuits' half widths run 3.5-11.2 m
 CIRCUIT_SAMPLE_M = 5.0  # spacing of the generated centre-line points (the racetrack-database's)
 
@@ -54,27 +56,51 @@ def _with_chicanes(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray
     return np.array(out)
 
 
-def _with_hairpins(vertices: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _with_hairpins(vertices: np.ndarray, rng: np.random.Generator,
+                   blind: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run about 80% of the straights of 300 m or more on past their corner, 0-120 m, into a hairpin.
 
     The hairpin turns 140-180° towards the side the corner turned, and its leg back runs 120-320 m
     to the next corner. Real circuits have such turns at the end of their longest straights; the
-    other circuit styles' corners hardly ever turn past 140°. Returns the new vertices and which of
-    them are hairpin tips.
+    other circuit styles' corners hardly ever turn past 140°. With ``blind``, the straight bends
+    by 20-45° either way (a fast bend, see :func:`_circuit_centre_line`) 120-220 m before the
+    tip: a car at speed sees the hairpin only once out of the bend, with little room left to
+    brake. The leg back bends the same way, 120-220 m after the tip, then runs 80-200 m on, so
+    the track is blind in either direction of travel. Returns the new vertices, which of them are hairpin tips and which are such bends.
     """
     lengths, _, incoming, turns = _corners(vertices)
-    out, tips = [], []
+    out, tips, bends = [], [], []
     for corner, along, incoming_length, turn in zip(vertices, incoming, np.roll(lengths, 1), turns):
         if incoming_length < 300.0 or rng.random() > 0.8:
             out.append(corner)
             tips.append(False)
+            bends.append(False)
             continue
         hairpin = np.sign(turn) * np.radians(rng.uniform(140.0, 180.0))
-        back = np.array([[np.cos(hairpin), -np.sin(hairpin)], [np.sin(hairpin), np.cos(hairpin)]]) @ along
         tip = corner + along * rng.uniform(0.0, 120.0)
-        out += [tip, tip + back * rng.uniform(120.0, 320.0)]
-        tips += [True, False]
-    return np.array(out), np.array(tips)
+        if blind:
+            bend_to_tip = rng.uniform(120.0, 220.0)
+            bend = tip - along * bend_to_tip
+            angle = rng.choice([-1.0, 1.0]) * np.radians(rng.uniform(20.0, 45.0))
+            along = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) @ along
+            tip = bend + along * bend_to_tip
+            out.append(bend)
+            tips.append(False)
+            bends.append(True)
+        back = np.array([[np.cos(hairpin), -np.sin(hairpin)], [np.sin(hairpin), np.cos(hairpin)]]) @ along
+        if not blind:
+            out += [tip, tip + back * rng.uniform(120.0, 320.0)]
+            tips += [True, False]
+            bends += [False, False]
+            continue
+        # the leg back bends too, so that the track driven the other way round is blind as well
+        exit_bend = tip + back * rng.uniform(120.0, 220.0)
+        angle = rng.choice([-1.0, 1.0]) * np.radians(rng.uniform(20.0, 45.0))
+        back = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) @ back
+        out += [tip, exit_bend, exit_bend + back * rng.uniform(80.0, 200.0)]
+        tips += [True, False, False]
+        bends += [False, True, False]
+    return np.array(out), np.array(tips), np.array(bends)
 
 
 def _corners(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -109,14 +135,15 @@ def _tightening_corners(vertices: np.ndarray, rng: np.random.Generator) -> tuple
 
 
 def _circuit_centre_line(rng: np.random.Generator, tightening: bool = False,
-                         hairpins: bool = False) -> tuple[np.ndarray, float]:
+                         hairpins: bool = False, blind: bool = False) -> tuple[np.ndarray, float]:
     """A polygon with jittered, sometimes re-entrant corners, each rounded by an arc.
 
     Corner radii run from 1.2 half widths (a hairpin) to 60 m; re-entrant corners turn the other
     way, which gives chicanes and turns of more than 150°. With ``tightening``, sharp turns are
     entered through a gentle one (radius 40–80 m) and end in a hairpin of 1.2–1.6 half widths:
     a turn that tightens as it goes. With ``hairpins``, long straights run on into a hairpin of
-    140-180° and 1.2-1.6 half widths (:func:`_with_hairpins`). Returns the points and the half width.
+    140-180° and 1.2-1.6 half widths (:func:`_with_hairpins`); with ``blind`` too, each met out of
+    a bend of 150-400 m radius. Returns the points and the half width.
     """
     n = int(rng.integers(5, 11))
     angles = 2.0 * np.pi * (np.arange(n) + rng.uniform(-0.3, 0.3, n)) / n
@@ -129,12 +156,14 @@ def _circuit_centre_line(rng: np.random.Generator, tightening: bool = False,
         vertices, tight_exit = _tightening_corners(vertices, rng)
         n = len(vertices)
     if hairpins:
-        vertices, tips = _with_hairpins(vertices, rng)
+        vertices, tips, bends = _with_hairpins(vertices, rng, blind)
         n = len(vertices)
     lengths, directions, incoming, turns = _corners(vertices)
     half_tan = np.maximum(np.tan(np.abs(turns) / 2.0), 1e-9)
     if hairpins:
         radii_m = np.where(tips, rng.uniform(1.2 * half_width, 1.6 * half_width, n), rng.uniform(1.2 * half_width, 60.0, n))
+        if blind:
+            radii_m = np.where(bends, rng.uniform(150.0, 400.0, n), radii_m)
     elif tight_exit is None:
         radii_m = rng.uniform(1.2 * half_width, 60.0, n)
     else:
@@ -204,7 +233,8 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
     (``"circuit"`` with sharp turns entered through a gentle one), ``"varying"`` (``"circuit"``
     with widths that vary along the lap and between the sides, 7–23 m; see :func:`_varying_widths`)
     or ``"hairpin"`` (``"varying"`` with long straights run on into hairpins of 140–180°; see
-    :func:`_with_hairpins`). Draws that fail the
+    :func:`_with_hairpins`) or ``"blind-hairpin"`` (``"hairpin"`` with each hairpin met out of a
+    fast bend 120–220 m before it). Draws that fail the
     track checks (crossings, folds, overlaps) are redrawn from the same generator; either
     direction of travel is equally likely.
     """
@@ -213,7 +243,8 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
     rng = np.random.default_rng(seed)
     for _ in range(MAX_ATTEMPTS):
         if style in CIRCUIT_STYLES:
-            points, half_width = _circuit_centre_line(rng, tightening=style == TIGHTENING, hairpins=style == HAIRPIN)
+            points, half_width = _circuit_centre_line(rng, tightening=style == TIGHTENING, hairpins=style in HAIRPIN_STYLES,
+                                                      blind=style == BLIND_HAIRPIN)
         else:
             points = _spline_centre_line(rng, STYLES[style])
         if rng.random() < 0.5:
@@ -224,7 +255,7 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
         else:
             half_width = rng.uniform(5.0, 7.5)
             min_radius_m, max_length_m = STYLES[style].min_turn_radius_widths * half_width, 5000.0
-        width_left_m, width_right_m = (_varying_widths(points, rng) if style in (VARYING, HAIRPIN)
+        width_left_m, width_right_m = (_varying_widths(points, rng) if style in (VARYING, *HAIRPIN_STYLES)
                                        else (np.array(half_width), np.array(half_width)))
         spec = TrackSpec(
             name=f"procedural-{seed}" if style == "flowing" else f"procedural-{style}-{seed}",
@@ -236,7 +267,7 @@ def generate_track_spec(seed: int, split: str = "train", style: str = "flowing")
             smoothing_m=0.0,
         )
         try:
-            if style in (VARYING, HAIRPIN):  # the inside of a hairpin narrows to a point, as in the imports
+            if style in (VARYING, *HAIRPIN_STYLES):  # the inside of a hairpin narrows to a point, as in the imports
                 spec, _ = fit_widths_to_turns(spec, spec.name)
             track = build_track(spec, spec.name)
         except TrackError:

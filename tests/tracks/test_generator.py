@@ -164,3 +164,30 @@ def test_hairpin_style_runs_straights_into_hairpins_and_is_seeded():
             angles.extend(_turn_angles_deg(track))
         counts[style] = int(np.sum(np.array(angles) > 140.0))
     assert counts["hairpin"] >= 8 and counts["hairpin"] > 4 * max(counts["varying"], 1), counts
+
+
+def _hairpins_out_of_a_fast_bend(track) -> int:
+    """Apexes turning over 140° with at least 15° of bend of radius 130–450 m 30–330 m before them."""
+    curvature, spacing_m = track.curvature, track.length_m / track.n_points
+    window = int(60 / spacing_m)
+    before = np.arange(int(30 / spacing_m), int(330 / spacing_m))
+    count = 0
+    for i in np.flatnonzero(np.abs(curvature) > 1.0 / 15.0):
+        around = curvature[np.arange(i - window, i + window) % track.n_points]
+        if np.abs(curvature[i]) < np.abs(around).max() or abs(np.degrees(around.sum() * spacing_m)) < 140.0:
+            continue
+        prior = curvature[(i - before) % track.n_points]
+        fast = (np.abs(prior) > 1.0 / 450.0) & (np.abs(prior) < 1.0 / 130.0)
+        count += bool(abs(np.degrees(prior[fast].sum() * spacing_m)) >= 15.0)
+    return count
+
+
+def test_blind_hairpin_style_meets_its_hairpins_out_of_a_fast_bend_and_is_seeded():
+    a, b = generate_track_spec(6, style="blind-hairpin"), generate_track_spec(6, style="blind-hairpin")
+    assert np.array_equal(a.centerline_m, b.centerline_m) and np.array_equal(a.width_left_m, b.width_left_m)
+    counts = {}
+    for style in ("hairpin", "blind-hairpin"):
+        tracks = [build_track(generate_track_spec(seed, style=style), style) for seed in range(10)]
+        assert all(2000 <= track.length_m <= 6000 for track in tracks)
+        counts[style] = sum(_hairpins_out_of_a_fast_bend(track) for track in tracks)
+    assert counts["blind-hairpin"] >= 6 and counts["blind-hairpin"] > 3 * max(counts["hairpin"], 1), counts
