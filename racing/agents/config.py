@@ -12,7 +12,6 @@ from racing.sim.sensors import mirror_symmetric, ray_angles
 from racing.tracks.generator import STYLE_NAMES
 
 ALGORITHMS = ("ppo", "a2c")
-RAY_FEATURES = ("linear", "log", "log_speed")
 
 
 class ConfigError(ValueError):
@@ -48,9 +47,7 @@ class AgentConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     hidden_sizes: tuple[int, ...] = (64, 64)  # per layer, leaky ReLU, separate actor and critic
-    # the policy sees the rays as they are, "log": also their logs, or "log_speed": also the logs of
-    # the rays and of the longitudinal speed (racing.agents.policy.LogRangeFeatures)
-    ray_features: str = "linear"
+    ray_features: str = "linear"  # the policy sees the rays as they are, or "log": also their logs
     log_std_init: float = -0.5
     use_sde: bool = False  # generalised state-dependent exploration (smoother, state-dependent noise)
     sde_sample_freq: int = 4  # steps between redraws of the gSDE noise matrix
@@ -114,8 +111,8 @@ class AgentConfig:
                               f"not {list(ray_angles(self.ray_angles))}")
         if not 0.0 <= self.procedural_share < 1.0:
             raise ConfigError(f"procedural_share must be in [0, 1), not {self.procedural_share}")
-        if self.ray_features not in RAY_FEATURES:
-            raise ConfigError(f"ray_features must be one of {RAY_FEATURES}, not {self.ray_features!r}")
+        if self.ray_features not in ("linear", "log"):
+            raise ConfigError(f"ray_features must be linear or log, not {self.ray_features!r}")
         unknown = [style for style in self.procedural_styles() if style not in STYLE_NAMES]
         if unknown:
             raise ConfigError(f"procedural_style {self.procedural_style!r}: unknown style(s) {unknown}; "

@@ -28,24 +28,18 @@ class LogRangeFeatures(BaseFeaturesExtractor):
     """The observation with the log of each ray reading appended, scaled to [-1, 0].
 
     A [0, 1] range spends its resolution on far walls; the log gives near ones (a hairpin's
-    apex, the edge beside the car) as much. With ``log_speed``, the log of the longitudinal
-    speed (normalised, clamped and scaled as the rays are: from 0.25 m/s) comes last: then whether braking can still stop short of a
-    wall, ``v² / d`` below a constant, is one linear threshold on the features, ``2 log v −
-    log d``, where the speed as it is needs several units of the MLP to bend the line.
-    Parameter-free and differentiable, so the input stays the 19 normalised rays that a CNN can
-    stand in for.
+    apex, the edge beside the car) as much. Parameter-free and differentiable, so the input
+    stays the 19 normalised rays that a CNN can stand in for.
     """
 
-    def __init__(self, observation_space: spaces.Box, n_rays: int, log_speed: bool = False) -> None:
-        super().__init__(observation_space, features_dim=int(observation_space.shape[0]) + n_rays + int(log_speed))
+    def __init__(self, observation_space: spaces.Box, n_rays: int) -> None:
+        super().__init__(observation_space, features_dim=int(observation_space.shape[0]) + n_rays)
         self.n_rays = n_rays
-        self.log_speed = log_speed
         self.scale = float(-np.log(NEAREST_LOG_RANGE))
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        n = self.n_rays + int(self.log_speed)  # the longitudinal speed follows the rays
-        logs = torch.log(observations[:, :n].clamp_min(NEAREST_LOG_RANGE)) / self.scale
-        return torch.cat([observations, logs], dim=1)
+        rays = observations[:, : self.n_rays].clamp_min(NEAREST_LOG_RANGE)
+        return torch.cat([observations, torch.log(rays) / self.scale], dim=1)
 
 
 class MirrorPairFeatures(BaseFeaturesExtractor):
@@ -54,15 +48,13 @@ class MirrorPairFeatures(BaseFeaturesExtractor):
     ``M`` reverses the rays (their angles are symmetric about the heading) and negates the
     lateral speed, and with ``include_pose`` the angle and the lateral position: the
     observation the mirror-image track would give. ``φ`` is the identity or, with
-    ``log_rays``, :class:`LogRangeFeatures` (with ``log_speed``, also the speed's log).
+    ``log_rays``, :class:`LogRangeFeatures`.
     """
 
-    def __init__(self, observation_space: spaces.Box, n_rays: int, include_pose: bool, log_rays: bool,
-                 log_speed: bool = False) -> None:
-        single = LogRangeFeatures(observation_space, n_rays, log_speed) if log_rays else None
-        size = int(observation_space.shape[0]) if single is None else single.features_dim
-        super().__init__(observation_space, features_dim=2 * size)
-        self.single = single
+    def __init__(self, observation_space: spaces.Box, n_rays: int, include_pose: bool, log_rays: bool) -> None:
+        size = int(observation_space.shape[0])
+        super().__init__(observation_space, features_dim=2 * (size + n_rays if log_rays else size))
+        self.single = LogRangeFeatures(observation_space, n_rays) if log_rays else None
         order, sign = sonar_mirror(n_rays, include_pose)
         self.register_buffer("order", torch.as_tensor(order))
         self.register_buffer("sign", torch.as_tensor(sign))
@@ -133,8 +125,7 @@ def policy_class(config: AgentConfig) -> type[ActorCriticPolicy]:
 
 def policy_kwargs(config: AgentConfig) -> dict:
     """The stable-baselines3 policy layout: separate actor and critic MLPs with leaky ReLU, fed
-    the observation as it is or (``ray_features = "log"`` or ``"log_speed"``) with
-    :class:`LogRangeFeatures`;
+    the observation as it is or (``ray_features = "log"``) with :class:`LogRangeFeatures`;
     with ``mirror_symmetric``, the pair of it and its mirror image (:class:`MirrorPairFeatures`)."""
     sizes = list(config.hidden_sizes)
     kwargs = {"net_arch": {"pi": sizes, "vf": sizes}, "activation_fn": nn.LeakyReLU,
@@ -143,11 +134,9 @@ def policy_kwargs(config: AgentConfig) -> dict:
     if config.mirror_symmetric:
         kwargs.update(features_extractor_class=MirrorPairFeatures,
                       features_extractor_kwargs={"n_rays": n_rays, "include_pose": config.include_pose,
-                                                 "log_rays": config.ray_features != "linear",
-                                                 "log_speed": config.ray_features == "log_speed"})
-    elif config.ray_features != "linear":
-        kwargs.update(features_extractor_class=LogRangeFeatures,
-                      features_extractor_kwargs={"n_rays": n_rays, "log_speed": config.ray_features == "log_speed"})
+                                                 "log_rays": config.ray_features == "log"})
+    elif config.ray_features == "log":
+        kwargs.update(features_extractor_class=LogRangeFeatures, features_extractor_kwargs={"n_rays": n_rays})
     return kwargs
 
 

@@ -124,9 +124,8 @@ def test_broken_checkpoints_are_named(trained, tmp_path):
         read_metadata(future)
 
 
-@pytest.mark.parametrize("ray_features", ["log", "log_speed"])
-def test_log_ray_features_train_load_back_and_stay_differentiable(tmp_path, ray_features):
-    config = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 1024, "ray_features": ray_features,
+def test_log_ray_features_train_load_back_and_stay_differentiable(tmp_path):
+    config = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 1024, "ray_features": "log",
                                     "procedural": False})
     result = train_agent(config, tmp_path, progress=False)
     agent = SonarAgent.load(result.last_path)
@@ -134,9 +133,8 @@ def test_log_ray_features_train_load_back_and_stay_differentiable(tmp_path, ray_
     expected, _ = PPO.load(result.last_path, device="cpu").predict(observations, deterministic=True)
     np.testing.assert_array_equal(agent.actions(observations), expected)
     features = agent.policy.extract_features(torch.as_tensor(observations), agent.policy.pi_features_extractor)
-    n_logs = 20 if ray_features == "log_speed" else 19  # the rays, then the longitudinal speed
-    assert features.shape == (16, 21 + n_logs)
-    assert torch.allclose(features[:, 21:], torch.log(torch.as_tensor(observations[:, :n_logs])) / -np.log(0.005))
+    assert features.shape == (16, 21 + 19)
+    assert torch.allclose(features[:, 21:], torch.log(torch.as_tensor(observations[:, :19])) / -np.log(0.005))
     assert np.all(np.isfinite(agent.action_jacobian(observations)))
     with pytest.raises(CheckpointError, match="ray_features"):
         train_agent(SMOKE, tmp_path / "other", resume=result.last_path, progress=False)
@@ -156,7 +154,7 @@ def test_mirror_symmetric_agent_steers_the_mirror_image_the_other_way(tmp_path, 
     """Trained, saved and loaded back, the actor of ``mirror_symmetric`` is equivariant: the mirror
     image of an observation gets the same acceleration and the opposite steering, exactly."""
     config = AgentConfig.from_dict({**SMOKE.to_dict(), "total_steps": 1024, "procedural": False, "use_sde": True,
-                                    "ray_features": "log_speed" if include_pose else "log", "mirror_symmetric": True,
+                                    "ray_features": "log", "mirror_symmetric": True,
                                     "include_pose": include_pose}, "test")
     agent = SonarAgent.load(train_agent(config, tmp_path, progress=False).last_path)
     n_features = 21 + (2 if include_pose else 0)
