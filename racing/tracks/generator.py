@@ -56,6 +56,14 @@ def _with_chicanes(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray
     return np.array(out)
 
 
+def _rotated(vector: np.ndarray, angle_rad: float) -> np.ndarray:
+    return np.array([[np.cos(angle_rad), -np.sin(angle_rad)], [np.sin(angle_rad), np.cos(angle_rad)]]) @ vector
+
+
+def _fast_bend_rad(rng: np.random.Generator) -> float:
+    return float(rng.choice([-1.0, 1.0]) * np.radians(rng.uniform(20.0, 45.0)))
+
+
 def _with_hairpins(vertices: np.ndarray, rng: np.random.Generator,
                    blind: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run about 80% of the straights of 300 m or more on past their corner, 0-120 m, into a hairpin.
@@ -65,8 +73,9 @@ def _with_hairpins(vertices: np.ndarray, rng: np.random.Generator,
     other circuit styles' corners hardly ever turn past 140°. With ``blind``, the straight bends
     by 20-45° either way (a fast bend, see :func:`_circuit_centre_line`) 120-220 m before the
     tip: a car at speed sees the hairpin only once out of the bend, with little room left to
-    brake. The leg back bends the same way, 120-220 m after the tip, then runs 80-200 m on, so
-    the track is blind in either direction of travel. Returns the new vertices, which of them are hairpin tips and which are such bends.
+    brake. The leg back bends so too, 120-220 m after the tip, then runs 80-200 m on, so the
+    track is blind in either direction of travel. Returns the new vertices, which of them are
+    hairpin tips and which are such bends.
     """
     lengths, _, incoming, turns = _corners(vertices)
     out, tips, bends = [], [], []
@@ -78,28 +87,21 @@ def _with_hairpins(vertices: np.ndarray, rng: np.random.Generator,
             continue
         hairpin = np.sign(turn) * np.radians(rng.uniform(140.0, 180.0))
         tip = corner + along * rng.uniform(0.0, 120.0)
-        if blind:
-            bend_to_tip = rng.uniform(120.0, 220.0)
-            bend = tip - along * bend_to_tip
-            angle = rng.choice([-1.0, 1.0]) * np.radians(rng.uniform(20.0, 45.0))
-            along = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) @ along
-            tip = bend + along * bend_to_tip
-            out.append(bend)
-            tips.append(False)
-            bends.append(True)
-        back = np.array([[np.cos(hairpin), -np.sin(hairpin)], [np.sin(hairpin), np.cos(hairpin)]]) @ along
         if not blind:
-            out += [tip, tip + back * rng.uniform(120.0, 320.0)]
+            out += [tip, tip + _rotated(along, hairpin) * rng.uniform(120.0, 320.0)]
             tips += [True, False]
             bends += [False, False]
             continue
-        # the leg back bends too, so that the track driven the other way round is blind as well
+        bend_to_tip = rng.uniform(120.0, 220.0)
+        entry_bend = tip - along * bend_to_tip
+        along = _rotated(along, _fast_bend_rad(rng))
+        tip = entry_bend + along * bend_to_tip
+        back = _rotated(along, hairpin)
         exit_bend = tip + back * rng.uniform(120.0, 220.0)
-        angle = rng.choice([-1.0, 1.0]) * np.radians(rng.uniform(20.0, 45.0))
-        back = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) @ back
-        out += [tip, exit_bend, exit_bend + back * rng.uniform(80.0, 200.0)]
-        tips += [True, False, False]
-        bends += [False, True, False]
+        back = _rotated(back, _fast_bend_rad(rng))
+        out += [entry_bend, tip, exit_bend, exit_bend + back * rng.uniform(80.0, 200.0)]
+        tips += [False, True, False, False]
+        bends += [True, False, True, False]
     return np.array(out), np.array(tips), np.array(bends)
 
 
