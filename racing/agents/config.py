@@ -54,6 +54,7 @@ class AgentConfig:
     normalize_reward: bool = True  # scale rewards by a running std of the return (VecNormalize)
     # what the agent senses and does: recorded in the checkpoint and used again to evaluate it
     action: str = "steer_accel"
+    full_steer_below_mps: float = 0.0  # speed-sensitive steering above this speed; 0: off (see TrackEnvConfig)
     ray_angles: str | tuple[float, ...] = "uniform"
     control_hz: float = 20.0
     include_pose: bool = False  # add the angle to the track axis and the lateral position
@@ -96,6 +97,8 @@ class AgentConfig:
             raise ConfigError(f"target_kl must be positive or absent, not {self.target_kl}")
         if self.start_speed_max_mps < 0.0:
             raise ConfigError(f"start_speed_max_mps must be at least 0, not {self.start_speed_max_mps}")
+        if self.full_steer_below_mps < 0.0:
+            raise ConfigError(f"full_steer_below_mps must be at least 0 (0: off), not {self.full_steer_below_mps}")
         if self.tight_turn_radius_m <= 0.0:
             raise ConfigError(f"tight_turn_radius_m must be positive, not {self.tight_turn_radius_m}")
         if not 0.0 <= self.start_braking_share <= 1.0:
@@ -135,7 +138,7 @@ class AgentConfig:
         return [procedural_source(styles[k % len(styles)], k) for k in range(self.procedural_tracks)]
 
     def env_config(self) -> TrackEnvConfig:
-        return TrackEnvConfig(action=self.action, ray_angles=self.ray_angles, control_hz=self.control_hz,
+        return TrackEnvConfig(action=self.action, full_steer_below_mps=self.full_steer_below_mps, ray_angles=self.ray_angles, control_hz=self.control_hz,
                               include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
                               termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere,
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,

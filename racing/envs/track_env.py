@@ -69,6 +69,9 @@ class TrackEnvConfig:
     control_hz: float = 20.0  # agent decisions per simulated second
     physics_hz: float = 100.0  # car integration rate; a multiple of control_hz
     action: str = "steer_accel"  # or "steer_throttle_brake"
+    # speed-sensitive steering: above this speed (0: never) full steering turns the wheels by
+    # car.max_steer_rad * this / speed, not by car.max_steer_rad
+    full_steer_below_mps: float = 0.0
     ray_angles: str | tuple[float, ...] = "uniform"  # "uniform", "torcs" or angles in degrees
     max_range_m: float = 200.0
     sensor_noise_std: float = 0.0  # Gaussian noise on each normalised ray reading
@@ -106,6 +109,13 @@ class TrackEnv(gym.Env):
     ``Box(-1, 1, (2,), float32)`` for ``action="steer_accel"``: steering (left positive) and
     acceleration (positive throttles, negative brakes). ``Box(-1, 1, (3,), float32)`` for
     ``"steer_throttle_brake"``, throttle and brake taken from [-1, 1] to [0, 1].
+
+    Steering turns the front wheels by ``steer * car.max_steer_rad``. With
+    ``full_steer_below_mps`` the steering is speed-sensitive, as a variable-ratio rack: above that
+    speed the wheel angle is ``steer * car.max_steer_rad * full_steer_below_mps / speed``. At
+    40 m/s full lock asks for many times the tyres' lateral grip, so a small change of the action
+    swings the car; the scaled lock keeps more of the action range useful at speed. It limits the
+    wheel angle only: a turn taken too fast still slides wide.
 
     ## Observation Space
     - ``"sonar"``: ``Box(float32)`` of the ray readings (19 by default, range normalised to
@@ -198,6 +208,8 @@ class TrackEnv(gym.Env):
             raise ValueError(f"braking_speed_floor_share must be in [0, 1], not {c.braking_speed_floor_share}")
         if not 0.0 < c.tyre_grip_floor_share <= 1.0:
             raise ValueError(f"tyre_grip_floor_share must be in (0, 1], not {c.tyre_grip_floor_share}")
+        if c.full_steer_below_mps < 0.0:
+            raise ValueError(f"full_steer_below_mps must be at least 0 (0: off), not {c.full_steer_below_mps}")
         if not (c.braking_zone_m > 0.0 and c.tight_turn_radius_m > 0.0):
             raise ValueError(f"braking_zone_m ({c.braking_zone_m}) and tight_turn_radius_m ({c.tight_turn_radius_m}) "
                              "must be positive")
@@ -390,10 +402,14 @@ class TrackEnv(gym.Env):
             raise ValueError(f"action has a NaN or infinite value: {a}")
         a = np.clip(a, -1.0, 1.0)
         self._action = a
+        steer = float(a[0])
+        full_steer_below = self.config.full_steer_below_mps
+        if full_steer_below > 0.0:
+            steer *= min(1.0, full_steer_below / max(self.car.speed, 1e-6))
         if self.config.action == "steer_accel":
             accel = float(a[1])
-            return float(a[0]), max(accel, 0.0), max(-accel, 0.0)
-        return float(a[0]), 0.5 * (float(a[1]) + 1.0), 0.5 * (float(a[2]) + 1.0)
+            return steer, max(accel, 0.0), max(-accel, 0.0)
+        return steer, 0.5 * (float(a[1]) + 1.0), 0.5 * (float(a[2]) + 1.0)
 
     def _termination(self, pose) -> str | None:
         c = self.config

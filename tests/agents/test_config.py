@@ -32,6 +32,7 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"tight_turn_radius_m": 0.0}, "tight_turn_radius_m must be positive"),
     ({"tyre_grip_floor_share": 1.2}, "tyre_grip_floor_share must be in \\(0, 1\\]"),
     ({"mirror_share": 1.5}, "mirror_share must be in \\[0, 1\\]"),
+    ({"full_steer_below_mps": -5.0}, "full_steer_below_mps must be at least 0"),
     ({"mirror_share": 0.5, "ray_angles": [0.0, 10.0, 30.0]}, "mirror_share and mirror_symmetric need ray angles symmetric"),
     ({"mirror_symmetric": True, "ray_angles": [-10.0, 0.0, 30.0]}, "need ray angles symmetric"),
 ])
@@ -82,3 +83,8 @@ def test_mirror_share_wraps_every_training_env_and_stays_off_by_default():
 
     assert wrapped(AgentConfig(n_envs=2, mirror_share=0.5)) == [True, True]
     assert wrapped(AgentConfig(n_envs=2)) == [False, False]
+
+
+def test_speed_sensitive_steering_reaches_the_env_and_stays_off_by_default():
+    assert AgentConfig().env_config().full_steer_below_mps == 0.0
+    assert AgentConfig(full_steer_below_mps=10.0).env_config().full_steer_below_mps == 10.0

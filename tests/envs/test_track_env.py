@@ -334,3 +334,21 @@ def test_action_change_penalty_is_a_reward_part():
     _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
     assert info["reward_smoothness"] == 0.0  # the last action is forgotten at reset
     env.close()
+
+
+def test_speed_sensitive_steering_scales_the_wheel_angle_above_its_speed():
+    def state_after_one_step(full_steer_below_mps, steer, speed_mps):
+        env = TrackEnv(track="meadow", config=TrackEnvConfig(full_steer_below_mps=full_steer_below_mps))
+        env.reset(seed=0, options={"start_speed_mps": speed_mps})
+        env.step(np.array([steer, 0.0], dtype=np.float32))
+        s = env.car.state
+        env.close()
+        return s.x, s.y, s.yaw, s.vx, s.vy, s.r
+
+    # at 40 m/s a lock that is full below 10 m/s turns the wheels a quarter as far
+    assert state_after_one_step(10.0, 1.0, 40.0) == pytest.approx(state_after_one_step(0.0, 0.25, 40.0), abs=1e-12)
+    assert state_after_one_step(10.0, 1.0, 40.0) != pytest.approx(state_after_one_step(0.0, 1.0, 40.0))
+    # below it the steering is the car's own
+    assert state_after_one_step(10.0, -0.7, 8.0) == state_after_one_step(0.0, -0.7, 8.0)
+    with pytest.raises(ValueError, match="full_steer_below_mps must be at least 0"):
+        TrackEnv(track="meadow", config=TrackEnvConfig(full_steer_below_mps=-1.0))
