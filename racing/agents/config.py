@@ -138,7 +138,8 @@ class AgentConfig:
         return [procedural_source(styles[k % len(styles)], k) for k in range(self.procedural_tracks)]
 
     def env_config(self) -> TrackEnvConfig:
-        return TrackEnvConfig(action=self.action, full_steer_below_mps=self.full_steer_below_mps, ray_angles=self.ray_angles, control_hz=self.control_hz,
+        return TrackEnvConfig(action=self.action, full_steer_below_mps=self.full_steer_below_mps,
+                              ray_angles=self.ray_angles, control_hz=self.control_hz,
                               include_pose=self.include_pose, sensor_noise_std=self.sensor_noise_std,
                               termination_penalty=self.termination_penalty, start_anywhere=self.start_anywhere,
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
