@@ -201,6 +201,21 @@ def train_agent_command(
                f"last checkpoint {result.last_path}{best}")
 
 
+@app.command("average-agent")
+def average_agent_command(
+    checkpoints: list[Path] = typer.Argument(..., help="Checkpoints of one run, e.g. OUT/evaluated/step-003*.zip."),
+    out: Path = typer.Option(..., "--out", help="Where to write the averaged checkpoint (atomically)."),
+) -> None:
+    """Average the policy weights of a run's checkpoints into one checkpoint (score it with select-agent)."""
+    from racing.agents.checkpoint import CheckpointError, average_checkpoints
+
+    try:
+        average_checkpoints(checkpoints, out)
+    except CheckpointError as err:
+        _fail(str(err))
+    typer.echo(f"wrote {out}, the mean of {len(checkpoints)} checkpoints' weights")
+
+
 @app.command("select-agent")
 def select_agent_command(
     checkpoints: list[Path] = typer.Argument(..., help="Agent checkpoints to compare, e.g. OUT/evaluated/*.zip."),

@@ -103,6 +103,8 @@ def test_select_agent_keeps_the_checkpoint_that_drives_furthest(tmp_path, circle
     assert result.exit_code == 2 and "test track cannot select" in result.output
     result = runner.invoke(app, ["select-agent", str(tmp_path / "missing.zip"), "--tracks", "meadow"])
     assert result.exit_code == 2 and "missing.zip: no such checkpoint" in result.output
+    result = runner.invoke(app, ["average-agent", str(untrained), str(SHIPPED_AGENT), "--out", str(tmp_path / "a.zip")])
+    assert result.exit_code == 2 and "its env or policy differs" in result.output and not (tmp_path / "a.zip").exists()
 
 
 def test_train_agent_rejects_bad_config_and_held_out_tracks(tmp_path):

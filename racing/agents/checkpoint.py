@@ -133,6 +133,43 @@ def read_policy_state(path: str | Path) -> dict[str, torch.Tensor]:
     return state
 
 
+def average_checkpoints(paths: list[str | Path], destination: str | Path) -> Path:
+    """Write the checkpoint whose policy weights are the mean of ``paths``' (checkpoints of one
+    run, so one policy layout and one env), atomically. Weight averaging damps the swing of a
+    run's policy from one evaluation to the next. The other entries (optimizer state, the
+    SB3 data) and the metadata come from the latest checkpoint, with ``averaged_from`` added."""
+    if len(paths) < 2:
+        raise CheckpointError(f"give at least two checkpoints to average, not {len(paths)}")
+    members = [(Path(p), read_metadata(p)) for p in paths]
+    latest_path, latest = max(members, key=lambda m: int(m[1]["num_timesteps"]))
+    states = {}
+    for path, metadata in members:
+        if metadata["env"] != latest["env"] or metadata["policy"] != latest["policy"]:
+            raise CheckpointError(f"{path}: its env or policy differs from {latest_path}'s; only checkpoints of "
+                                  "one run can be averaged")
+        states[path] = read_policy_state(path)
+    reference = states[latest_path]
+    for path, state in states.items():
+        if {k: tuple(v.shape) for k, v in state.items()} != {k: tuple(v.shape) for k, v in reference.items()}:
+            raise CheckpointError(f"{path}: its weights do not have {latest_path}'s layout")
+    averaged = {k: torch.stack([state[k].double() for state in states.values()]).mean(0).to(v.dtype)
+                for k, v in reference.items()}
+    weights = io.BytesIO()
+    torch.save(averaged, weights)
+    metadata = {**latest, "averaged_from": [{"path": str(path), "num_timesteps": int(m["num_timesteps"])}
+                                            for path, m in members]}
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(latest_path) as source, zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name in source.namelist():
+            if name == "policy.pth":
+                archive.writestr(name, weights.getvalue())
+            elif name == METADATA_NAME:
+                archive.writestr(name, json.dumps(metadata, indent=2))
+            else:
+                archive.writestr(name, source.read(name))
+    return _write_atomically(Path(destination), buffer.getvalue())
+
+
 def space_bounds(metadata: dict, key: str) -> tuple[np.ndarray, np.ndarray]:
     space = metadata[key]
     return np.array(space["low"], dtype=np.float32), np.array(space["high"], dtype=np.float32)

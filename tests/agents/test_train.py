@@ -166,3 +166,33 @@ def test_mirror_symmetric_agent_steers_the_mirror_image_the_other_way(tmp_path, 
     np.testing.assert_allclose(image[:, 1], actions[:, 1], atol=1e-6)
     assert np.abs(actions[:, 0]).max() > 1e-4  # the steering is not trivially zero
     assert agent.action_jacobian(observations).shape == (32, 2, n_features)
+
+
+def test_averaged_checkpoint_holds_the_mean_weights_and_loads(trained, tmp_path):
+    from racing.agents.checkpoint import average_checkpoints
+
+    out, _ = trained
+    members = sorted((out / "evaluated").glob("step-*.zip"))
+    averaged = average_checkpoints(members, tmp_path / "averaged.zip")
+    states = [read_policy_state(p) for p in members]
+    mean = read_policy_state(averaged)
+    assert all(torch.allclose(mean[k], (states[0][k] + states[1][k]) / 2) for k in mean)
+    assert not torch.equal(mean["action_net.weight"], states[1]["action_net.weight"])
+    meta = read_metadata(averaged)
+    assert meta["num_timesteps"] == 2048 and [m["num_timesteps"] for m in meta["averaged_from"]] == [1024, 2048]
+    observations = np.random.default_rng(0).uniform(0.0, 1.0, (8, 21)).astype(np.float32)
+    expected, _ = PPO.load(averaged, device="cpu").predict(observations, deterministic=True)
+    np.testing.assert_array_equal(SonarAgent.load(averaged).actions(observations), expected)
+
+    with pytest.raises(CheckpointError, match="at least two checkpoints"):
+        average_checkpoints(members[:1], tmp_path / "one.zip")
+    other = tmp_path / "other.zip"
+    with zipfile.ZipFile(members[0]) as source, zipfile.ZipFile(other, "w") as archive:
+        for name in source.namelist():
+            data = source.read(name)
+            if name == "racing.json":
+                data = json.dumps({**json.loads(data), "policy": {"hidden_sizes": [8]}})
+            archive.writestr(name, data)
+    with pytest.raises(CheckpointError, match="other.zip: its env or policy differs"):
+        average_checkpoints([other, members[1]], tmp_path / "mixed.zip")
+    assert not (tmp_path / "mixed.zip").exists()
