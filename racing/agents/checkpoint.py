@@ -142,22 +142,23 @@ def average_checkpoints(paths: list[str | Path], destination: str | Path) -> Pat
         raise CheckpointError(f"give at least two checkpoints to average, not {len(paths)}")
     members = [(Path(p), read_metadata(p)) for p in paths]
     latest_path, latest = max(members, key=lambda m: int(m[1]["num_timesteps"]))
-    states = {}
     for path, metadata in members:
-        if metadata["env"] != latest["env"] or metadata["policy"] != latest["policy"]:
+        if metadata.get("env") != latest.get("env") or metadata.get("policy") != latest.get("policy"):
             raise CheckpointError(f"{path}: its env or policy differs from {latest_path}'s; only checkpoints of "
                                   "one run can be averaged")
-        states[path] = read_policy_state(path)
-    reference = states[latest_path]
-    for path, state in states.items():
-        if {k: tuple(v.shape) for k, v in state.items()} != {k: tuple(v.shape) for k, v in reference.items()}:
+    states = [read_policy_state(path) for path, _ in members]
+    reference = states[[path for path, _ in members].index(latest_path)]
+    layout = {k: tuple(v.shape) for k, v in reference.items()}
+    for (path, _), state in zip(members, states):
+        if {k: tuple(v.shape) for k, v in state.items()} != layout:
             raise CheckpointError(f"{path}: its weights do not have {latest_path}'s layout")
-    averaged = {k: torch.stack([state[k].double() for state in states.values()]).mean(0).to(v.dtype)
+    averaged = {k: torch.stack([state[k].double() for state in states]).mean(0).to(v.dtype)
                 for k, v in reference.items()}
     weights = io.BytesIO()
     torch.save(averaged, weights)
-    metadata = {**latest, "averaged_from": [{"path": str(path), "num_timesteps": int(m["num_timesteps"])}
-                                            for path, m in members]}
+    # the latest member's dev evaluation is not the average's: leave it out
+    metadata = {key: value for key, value in latest.items() if key != "dev_eval"}
+    metadata["averaged_from"] = [{"path": str(path), "num_timesteps": int(m["num_timesteps"])} for path, m in members]
     buffer = io.BytesIO()
     with zipfile.ZipFile(latest_path) as source, zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
         for name in source.namelist():

@@ -180,6 +180,7 @@ def test_averaged_checkpoint_holds_the_mean_weights_and_loads(trained, tmp_path)
     assert not torch.equal(mean["action_net.weight"], states[1]["action_net.weight"])
     meta = read_metadata(averaged)
     assert meta["num_timesteps"] == 2048 and [m["num_timesteps"] for m in meta["averaged_from"]] == [1024, 2048]
+    assert "dev_eval" in read_metadata(members[1]) and "dev_eval" not in meta
     observations = np.random.default_rng(0).uniform(0.0, 1.0, (8, 21)).astype(np.float32)
     expected, _ = PPO.load(averaged, device="cpu").predict(observations, deterministic=True)
     np.testing.assert_array_equal(SonarAgent.load(averaged).actions(observations), expected)
