@@ -66,9 +66,6 @@ class AgentConfig:
     start_braking_share: float = 0.0  # of start_anywhere starts, in the braking zone of a tight turn (TrackEnvConfig)
     tight_turn_radius_m: float = 25.0  # a turn tighter than this has a braking zone (TrackEnvConfig)
     braking_speed_floor_share: float = 0.0  # braking-zone starts arrive at [this share, 1] of the savable speed
-    start_recovery_share: float = 0.0  # of start_anywhere starts, slow and turned inside a tight turn (TrackEnvConfig)
-    recovery_speed_max_mps: float = 5.0  # such starts' speed is drawn from [0, this]
-    recovery_yaw_max_deg: float = 45.0  # and their heading from this either side of the track axis
     tyre_grip_floor_share: float = 1.0  # each training episode's tyre grip is drawn from [this share, 1] of the car's
     action_change_penalty: float = 0.0  # reward cost of a change of action (see TrackEnvConfig)
     mirror_symmetric: bool = False  # the actor is mirror-equivariant (racing.agents.policy.MirrorSymmetricPolicy)
@@ -106,12 +103,6 @@ class AgentConfig:
             raise ConfigError(f"tight_turn_radius_m must be positive, not {self.tight_turn_radius_m}")
         if not 0.0 <= self.start_braking_share <= 1.0:
             raise ConfigError(f"start_braking_share must be in [0, 1], not {self.start_braking_share}")
-        if not (0.0 <= self.start_recovery_share and self.start_braking_share + self.start_recovery_share <= 1.0):
-            raise ConfigError(f"start_recovery_share must be at least 0 and at most 1 - start_braking_share, "
-                              f"not {self.start_recovery_share}")
-        if self.recovery_speed_max_mps < 0.0 or not 0.0 <= self.recovery_yaw_max_deg < 90.0:
-            raise ConfigError(f"recovery_speed_max_mps ({self.recovery_speed_max_mps}) must be at least 0 and "
-                              f"recovery_yaw_max_deg ({self.recovery_yaw_max_deg}) in [0, 90)")
         if not 0.0 <= self.braking_speed_floor_share <= 1.0:
             raise ConfigError(f"braking_speed_floor_share must be in [0, 1], not {self.braking_speed_floor_share}")
         if not 0.0 < self.tyre_grip_floor_share <= 1.0:
@@ -154,9 +145,6 @@ class AgentConfig:
                               start_speed_max_mps=self.start_speed_max_mps, start_braking_share=self.start_braking_share,
                               tight_turn_radius_m=self.tight_turn_radius_m,
                               braking_speed_floor_share=self.braking_speed_floor_share,
-                              start_recovery_share=self.start_recovery_share,
-                              recovery_speed_max_mps=self.recovery_speed_max_mps,
-                              recovery_yaw_max_deg=self.recovery_yaw_max_deg,
                               tyre_grip_floor_share=self.tyre_grip_floor_share,
                               action_change_penalty=self.action_change_penalty)
 

@@ -95,9 +95,6 @@ class TrackEnvConfig:
     start_braking_share: float = 0.0  # with start_anywhere: this share of starts is in the braking zone of a tight turn
     braking_zone_m: float = 250.0  # the stretch before a tight turn such starts are drawn from
     braking_speed_floor_share: float = 0.0  # such starts' speed is drawn from [this share, 1] of their cap
-    start_recovery_share: float = 0.0  # with start_anywhere: this share of starts is slow, inside a tight turn, turned
-    recovery_speed_max_mps: float = 5.0  # such starts' speed is drawn from [0, this]
-    recovery_yaw_max_deg: float = 45.0  # and their heading from this either side of the track axis
     tight_turn_radius_m: float = 25.0  # a centre-line radius below this makes a turn tight
     tyre_grip_floor_share: float = 1.0  # each episode's tyre grip is drawn from [this share, 1] of car.tyre_grip
     car: CarParams = field(default_factory=CarParams)
@@ -155,11 +152,6 @@ class TrackEnv(gym.Env):
     ``braking_speed_floor_share`` draws those starts' speed between that share of the cap (or of
     ``start_speed_max_mps`` where it is lower) and the cap itself: the car arrives near the
     fastest speed it can still save, where the braking point decides the turn.
-    With ``start_recovery_share``, that share of ``start_anywhere`` starts is at a point of a turn
-    tighter than ``tight_turn_radius_m``, at a speed drawn up to ``recovery_speed_max_mps``,
-    turned up to ``recovery_yaw_max_deg`` off the track axis and anywhere across the road that
-    keeps the car on it (for training: a car that braked to a crawl in a hairpin, facing a wall,
-    must learn to steer away and drive on, a state a start on the centre line never shows).
     With ``tyre_grip_floor_share`` below 1 each episode's tyre grip is drawn from [that share, 1]
     of ``car.tyre_grip`` (the start speed caps use the drawn grip): for training, a policy that
     cannot tell the grip from its sensors should learn to brake with a margin.
@@ -214,12 +206,6 @@ class TrackEnv(gym.Env):
             raise ValueError(f"start_braking_share must be in [0, 1], not {c.start_braking_share}")
         if not 0.0 <= c.braking_speed_floor_share <= 1.0:
             raise ValueError(f"braking_speed_floor_share must be in [0, 1], not {c.braking_speed_floor_share}")
-        if not (0.0 <= c.start_recovery_share and c.start_braking_share + c.start_recovery_share <= 1.0):
-            raise ValueError(f"start_recovery_share must be at least 0 and at most 1 - start_braking_share, "
-                             f"not {c.start_recovery_share} (start_braking_share {c.start_braking_share})")
-        if c.recovery_speed_max_mps < 0.0 or not 0.0 <= c.recovery_yaw_max_deg < 90.0:
-            raise ValueError(f"recovery_speed_max_mps ({c.recovery_speed_max_mps}) must be at least 0 and "
-                             f"recovery_yaw_max_deg ({c.recovery_yaw_max_deg}) in [0, 90)")
         if not 0.0 < c.tyre_grip_floor_share <= 1.0:
             raise ValueError(f"tyre_grip_floor_share must be in (0, 1], not {c.tyre_grip_floor_share}")
         if c.full_steer_below_mps < 0.0:
@@ -235,7 +221,6 @@ class TrackEnv(gym.Env):
         self.ray_angles_deg = resolve_ray_angles(c.ray_angles)
         self._tracks = self._track_sources(track)
         self._braking_zones: dict[str, np.ndarray] = {}  # per track: centre-line indices of braking zones
-        self._tight_turns: dict[str, np.ndarray] = {}  # per track: centre-line indices of tight turns
         self._client: BulletClient | None = None
         self._world: TrackWorld | None = None
         self._world_key: str | None = None
@@ -319,34 +304,24 @@ class TrackEnv(gym.Env):
         self._load_world(key, track)
         c = self.config
         rng = self.np_random
-        kind = self._draw_start_kind(key, track, rng, "start_s_m" in options)
-        if kind == "uniform":
+        braking_start = (c.start_anywhere and c.start_braking_share > 0.0 and "start_s_m" not in options
+                         and rng.uniform() < c.start_braking_share and len(self._braking_zone(key, track)) > 0)
+        if braking_start:
+            zone = self._braking_zone(key, track)
+            s0 = float(track.s_m[zone[rng.integers(len(zone))]])
+        else:
             s0 = options.get("start_s_m",
                              float(rng.uniform(0.0, track.length_m if c.start_anywhere else c.start_jitter_s_m)))
-        else:
-            points = self._braking_zone(key, track) if kind == "braking" else self._tight_turn(key, track)
-            s0 = float(track.s_m[points[rng.integers(len(points))]])
+        lateral = options.get("start_lateral_m", float(rng.uniform(-c.start_jitter_lateral_m, c.start_jitter_lateral_m)))
+        yaw_offset = options.get("start_yaw_offset_rad",
+                                 math.radians(float(rng.uniform(-c.start_jitter_yaw_deg, c.start_jitter_yaw_deg))))
         index = int(round((s0 % track.length_m) / track.length_m * track.n_points)) % track.n_points
-        if kind == "recovery":
-            yaw_offset = options.get("start_yaw_offset_rad",
-                                     math.radians(float(rng.uniform(-c.recovery_yaw_max_deg, c.recovery_yaw_max_deg))))
-            lateral = options.get("start_lateral_m", self._draw_recovery_lateral(track, index, yaw_offset, rng))
-        else:
-            lateral = options.get("start_lateral_m",
-                                  float(rng.uniform(-c.start_jitter_lateral_m, c.start_jitter_lateral_m)))
-            yaw_offset = options.get("start_yaw_offset_rad",
-                                     math.radians(float(rng.uniform(-c.start_jitter_yaw_deg, c.start_jitter_yaw_deg))))
         x, y = track.xy_m[index] + track.normal[index] * lateral
         tx, ty = track.tangent[index]
         if c.tyre_grip_floor_share < 1.0:
             grip = float(rng.uniform(c.tyre_grip_floor_share, 1.0)) * c.car.tyre_grip
             self.car = Car(replace(c.car, tyre_grip=grip), c.physics_hz)
-        if "start_speed_mps" in options:
-            speed = options["start_speed_mps"]
-        elif kind == "recovery":
-            speed = float(rng.uniform(0.0, c.recovery_speed_max_mps))
-        else:
-            speed = self._draw_start_speed(track, index, rng, kind == "braking")
+        speed = options.get("start_speed_mps", self._draw_start_speed(track, index, rng, braking_start))
         self.car.reset(float(x), float(y), math.atan2(ty, tx) + yaw_offset, float(speed))
         self._pose = self._locator.reset(index, float(x), float(y), self.car.state.yaw)
         self._distance_m = 0.0
@@ -359,40 +334,11 @@ class TrackEnv(gym.Env):
         obs, segmentation = self._observe()
         return obs, self._info(0.0, 0.0, None, None, segmentation)
 
-    def _draw_start_kind(self, key: str, track: Track, rng: np.random.Generator, start_given: bool) -> str:
-        """``"braking"``, ``"recovery"`` or ``"uniform"``: one draw splits the ``start_anywhere``
-        starts by ``start_braking_share`` and ``start_recovery_share`` (none without them)."""
-        c = self.config
-        if start_given or not c.start_anywhere or c.start_braking_share + c.start_recovery_share <= 0.0:
-            return "uniform"
-        draw = rng.uniform()
-        if draw < c.start_braking_share:
-            return "braking" if len(self._braking_zone(key, track)) > 0 else "uniform"
-        if draw < c.start_braking_share + c.start_recovery_share and len(self._tight_turn(key, track)) > 0:
-            return "recovery"
-        return "uniform"
-
-    def _draw_recovery_lateral(self, track: Track, index: int, yaw_offset_rad: float,
-                               rng: np.random.Generator) -> float:
-        """A lateral offset (left positive) at which the car, turned ``yaw_offset_rad``, is on the road."""
-        car = self.config.car
-        reach_m = 0.5 * (car.length_m * abs(math.sin(yaw_offset_rad)) + car.width_m * math.cos(yaw_offset_rad))
-        left_m = float(track.width_left_m[index]) - reach_m
-        right_m = float(track.width_right_m[index]) - reach_m
-        return float(rng.uniform(-right_m, left_m)) if left_m + right_m > 0.0 else 0.5 * (left_m - right_m)
-
-    def _tight_turn(self, key: str, track: Track) -> np.ndarray:
-        """Indices of the centre-line points in a turn tighter than ``tight_turn_radius_m``."""
-        if key not in self._tight_turns:
-            self._tight_turns[key] = np.flatnonzero(np.abs(track.curvature) > 1.0 / self.config.tight_turn_radius_m)
-        return self._tight_turns[key]
-
     def _braking_zone(self, key: str, track: Track) -> np.ndarray:
         """Indices of the centre-line points within ``braking_zone_m`` before a tight turn."""
         if key not in self._braking_zones:
             c = self.config
-            tight = np.zeros(track.n_points, dtype=bool)
-            tight[self._tight_turn(key, track)] = True
+            tight = np.abs(track.curvature) > 1.0 / c.tight_turn_radius_m
             spacing_m = track.length_m / track.n_points
             zone = np.zeros(track.n_points, dtype=bool)
             for k in range(1, int(c.braking_zone_m / spacing_m) + 1):

@@ -28,8 +28,6 @@ def test_toml_round_trip_and_unknown_keys(tmp_path):
     ({"learning_rate_final": 0.0}, "learning rates must be positive"),
     ({"start_speed_max_mps": -1.0}, "start_speed_max_mps must be at least 0"),
     ({"start_braking_share": 1.5}, "start_braking_share must be in \\[0, 1\\]"),
-    ({"start_braking_share": 0.5, "start_recovery_share": 0.6}, "start_recovery_share must be at least 0 and at most"),
-    ({"recovery_yaw_max_deg": -1.0}, "recovery_yaw_max_deg"),
     ({"target_kl": 0.0}, "target_kl must be positive or absent"),
     ({"tight_turn_radius_m": 0.0}, "tight_turn_radius_m must be positive"),
     ({"tyre_grip_floor_share": 1.2}, "tyre_grip_floor_share must be in \\(0, 1\\]"),
@@ -90,10 +88,3 @@ def test_mirror_share_wraps_every_training_env_and_stays_off_by_default():
 def test_speed_sensitive_steering_reaches_the_env_and_stays_off_by_default():
     assert AgentConfig().env_config().full_steer_below_mps == 0.0
     assert AgentConfig(full_steer_below_mps=10.0).env_config().full_steer_below_mps == 10.0
-
-
-def test_recovery_starts_reach_the_env_and_stay_off_by_default():
-    assert AgentConfig().env_config().start_recovery_share == 0.0
-    config = AgentConfig(start_anywhere=True, start_recovery_share=0.2, recovery_speed_max_mps=3.0,
-                         recovery_yaw_max_deg=30.0).env_config()
-    assert (config.start_recovery_share, config.recovery_speed_max_mps, config.recovery_yaw_max_deg) == (0.2, 3.0, 30.0)

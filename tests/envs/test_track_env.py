@@ -266,41 +266,6 @@ def test_braking_zone_starts_can_all_be_saved_by_braking_hard(floor_share):
         TrackEnv(track="meadow", config=TrackEnvConfig(braking_speed_floor_share=-0.1))
 
 
-def test_recovery_starts_are_slow_and_turned_inside_tight_turns_on_the_road():
-    config = TrackEnvConfig(start_anywhere=True, start_speed_max_mps=50.0, start_recovery_share=1.0,
-                            recovery_speed_max_mps=4.0, recovery_yaw_max_deg=40.0)
-    env = TrackEnv(track="procedural:hairpin:3", config=config)
-    yaw_offsets = []
-    for seed in range(40):
-        obs, info = env.reset(seed=seed)
-        track, state = env.unwrapped.track, env.unwrapped.car.state
-        index = int(np.argmin(np.hypot(*(track.xy_m - (state.x, state.y)).T)))
-        assert abs(track.curvature[index]) > 1.0 / config.tight_turn_radius_m * 0.9, seed  # in a tight turn
-        assert 0.0 <= env.unwrapped.car.speed <= 4.0
-        assert abs(info["angle_rad"]) <= np.radians(40.0) + 1e-9
-        yaw_offsets.append(info["angle_rad"])
-        obs, reward, terminated, truncated, info = env.step(np.zeros(2))
-        assert not terminated, (seed, info["termination"])  # placed on the road, however turned
-    assert np.degrees(max(yaw_offsets)) > 25.0 and np.degrees(min(yaw_offsets)) < -25.0
-    env.reset(seed=7)
-    again = (env.unwrapped.car.state.x, env.unwrapped.car.state.yaw)
-    env.reset(seed=7)
-    assert (env.unwrapped.car.state.x, env.unwrapped.car.state.yaw) == again  # same seed, same start
-    env.close()
-    mixed = TrackEnv(track="procedural:hairpin:3", config=replace(config, start_recovery_share=0.3,
-                                                                  start_braking_share=0.3))
-    speeds = []
-    for seed in range(60):
-        mixed.reset(seed=seed)
-        speeds.append(mixed.unwrapped.car.speed)
-    assert 0.15 < np.mean(np.array(speeds) <= 4.0) < 0.6 and max(speeds) > 20.0  # a share of them, not all
-    mixed.close()
-    with pytest.raises(ValueError, match="start_recovery_share must be at least 0 and at most 1 - start_braking_share"):
-        TrackEnv(track="meadow", config=TrackEnvConfig(start_braking_share=0.6, start_recovery_share=0.5))
-    with pytest.raises(ValueError, match="recovery_yaw_max_deg"):
-        TrackEnv(track="meadow", config=TrackEnvConfig(recovery_yaw_max_deg=90.0))
-
-
 def test_braking_speed_floor_draws_starts_near_the_fastest_that_can_be_saved():
     def starts(floor_share):
         env = TrackEnv(track="procedural:circuit:7", config=braking_start_config(floor_share))
