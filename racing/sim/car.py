@@ -14,10 +14,8 @@ and yaw rate ``r`` (rad/s, anticlockwise positive).
   longitudinal force on the friction circle, ``D = sqrt((mu * Fz)^2 - Fx^2)``, but never below
   ``lateral_reserve * mu * Fz`` (as ABS and traction control keep some steering). The force
   saturates at the grip limit, so a corner taken too fast makes the car slide wide.
-- Below ``kinematic_below_mps`` the slip angles are ill-conditioned, so the car follows the
-  kinematic bicycle model (no slip, so no lateral tyre force slows it), blending into the dynamic
-  model up to ``dynamic_above_mps``. A car at rest with its wheels turned therefore pulls away as
-  one with them straight does, less the drag of its turn.
+- Below ``kinematic_below_mps`` the slip angles are ill-conditioned, so the lateral state blends
+  into the kinematic bicycle model (no slip) until ``dynamic_above_mps``.
 
 There is no reverse gear: braking stops the car and holds it. Integration is semi-implicit
 Euler at ``physics_hz``; the env calls :meth:`Car.advance` once per control step.
@@ -120,9 +118,6 @@ class Car:
             fx_rear = max(-self._grip_rear, min(self._grip_rear, fx_rear))
             fx_front = max(-self._grip_front, min(self._grip_front, fx_front))
             speed = math.hypot(vx, vy)
-            # below the blend the car is kinematic: no slip, so the lateral tyre forces and the
-            # centripetal term leave its speed alone (at rest the slip formula would brake it)
-            dynamic_share = max(0.0, min(1.0, (vx - blend_lo) / blend_span))
             resist = self._drag * speed * vx + self._rolling * moving
             vx_eff = max(vx, 1.0)
             alpha_front = math.atan2(vy + lf * r, vx_eff) - delta
@@ -131,7 +126,7 @@ class Car:
             grip_rear = math.sqrt(max(self._grip_rear**2 - fx_rear**2, self._reserve_rear))
             fy_front = -grip_front * math.tanh(stiffness * alpha_front / grip_front)
             fy_rear = -grip_rear * math.tanh(stiffness * alpha_rear / grip_rear)
-            ax = (fx_rear + fx_front * cos_d - dynamic_share * (fy_front * sin_d - m * vy * r) - resist) / m
+            ax = (fx_rear + fx_front * cos_d - fy_front * sin_d - resist) / m + vy * r
             ay = (fy_front * cos_d + fx_front * sin_d + fy_rear) / m - vx * r
             r_dot = (lf * (fy_front * cos_d + fx_front * sin_d) - lr * fy_rear) / iz
             vx_new = vx + ax * dt
@@ -141,9 +136,9 @@ class Car:
             r += r_dot * dt
             vx = vx_new
             if vx < blend_lo + blend_span:
-                dynamic_share = max(0.0, min(1.0, (vx - blend_lo) / blend_span))  # at the new speed
-                vy = dynamic_share * vy + (1.0 - dynamic_share) * vx * tan_d * lr / wheelbase
-                r = dynamic_share * r + (1.0 - dynamic_share) * vx * tan_d / wheelbase
+                w = max(0.0, min(1.0, (vx - blend_lo) / blend_span))
+                vy = w * vy + (1.0 - w) * vx * tan_d * lr / wheelbase
+                r = w * r + (1.0 - w) * vx * tan_d / wheelbase
             cos_y = math.cos(yaw)
             sin_y = math.sin(yaw)
             x += (vx * cos_y - vy * sin_y) * dt

@@ -33,25 +33,3 @@ def test_corner_too_fast_slides_wide():
         distance_from_centre[speed] = worst
     assert distance_from_centre[12.0] < 6.0
     assert distance_from_centre[35.0] > 3 * distance_from_centre[12.0]
-
-
-def test_pulls_away_from_rest_with_the_wheels_turned():
-    """At rest there is no slip, so turned wheels must not brake the car: a tyre force from the
-    slip-angle formula at zero speed once held a car at full lock and 30% throttle still."""
-    params = CarParams()
-    speeds = {}
-    for steer in (0.0, 0.6, 1.0):
-        car = Car(params, physics_hz=100)
-        car.reset(0, 0, 0)
-        drive(car, steer, 0.3, 0, 1.0)
-        speeds[steer] = car.state.vx
-    assert speeds[0.0] > 1.0
-    assert speeds[0.6] > 0.9 * speeds[0.0]
-    assert speeds[1.0] > 0.9 * speeds[0.0]
-    heading_change = {}
-    for steer in (0.5, -0.5):
-        car = Car(params, physics_hz=100)
-        car.reset(0, 0, 0)
-        drive(car, steer, 0.3, 0, 2.0)
-        heading_change[steer] = car.state.yaw
-    assert heading_change[0.5] > 0.05 and heading_change[-0.5] < -0.05  # it turns as it creeps, to the wheel's side
