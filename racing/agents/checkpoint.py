@@ -135,19 +135,21 @@ def read_policy_state(path: str | Path) -> dict[str, torch.Tensor]:
 
 def average_checkpoints(paths: list[str | Path], destination: str | Path) -> Path:
     """Write the checkpoint whose policy weights are the mean of ``paths``' (checkpoints of one
-    run, so one policy layout and one env), atomically. Weight averaging damps the swing of a
-    run's policy from one evaluation to the next. The other entries (optimizer state, the
+    run, so one policy layout and one env), atomically: a probe of whether the mean of late
+    checkpoints drives better than any one of them, which the swing of a run's policy from one
+    evaluation to the next makes a lucky draw. The other entries (optimizer state, the
     SB3 data) and the metadata come from the latest checkpoint, with ``averaged_from`` added."""
     if len(paths) < 2:
         raise CheckpointError(f"give at least two checkpoints to average, not {len(paths)}")
     members = [(Path(p), read_metadata(p)) for p in paths]
-    latest_path, latest = max(members, key=lambda m: int(m[1]["num_timesteps"]))
+    latest_index = max(range(len(members)), key=lambda i: int(members[i][1]["num_timesteps"]))
+    latest_path, latest = members[latest_index]
     for path, metadata in members:
         if metadata.get("env") != latest.get("env") or metadata.get("policy") != latest.get("policy"):
             raise CheckpointError(f"{path}: its env or policy differs from {latest_path}'s; only checkpoints of "
                                   "one run can be averaged")
     states = [read_policy_state(path) for path, _ in members]
-    reference = states[[path for path, _ in members].index(latest_path)]
+    reference = states[latest_index]
     layout = {k: tuple(v.shape) for k, v in reference.items()}
     for (path, _), state in zip(members, states):
         if {k: tuple(v.shape) for k, v in state.items()} != layout:
