@@ -216,9 +216,28 @@ def average_agent_command(
     typer.echo(f"wrote {out}, the mean of {len(checkpoints)} checkpoints' weights")
 
 
+@app.command("ensemble-agent")
+def ensemble_agent_command(
+    checkpoints: list[Path] = typer.Argument(..., help="Two or more agent checkpoints trained with the same sensors."),
+    out: Path = typer.Option(..., "--out", help="Where to write the ensemble manifest (.json, atomically)."),
+) -> None:
+    """Make an ensemble that drives the mean of its members' actions (use it as --agent, or score it)."""
+    from racing.agents.checkpoint import CheckpointError
+    from racing.agents.ensemble import write_manifest
+
+    if out.suffix.lower() != ".json":
+        _fail(f"--out {out}: an ensemble manifest is a .json file")
+    try:
+        write_manifest(checkpoints, out)
+    except CheckpointError as err:
+        _fail(str(err))
+    typer.echo(f"wrote {out}, an ensemble of {len(checkpoints)} agents")
+
+
 @app.command("select-agent")
 def select_agent_command(
-    checkpoints: list[Path] = typer.Argument(..., help="Agent checkpoints to compare, e.g. OUT/evaluated/*.zip."),
+    checkpoints: list[Path] = typer.Argument(..., help="Agent checkpoints (or ensemble manifests) to compare, "
+                                                      "e.g. OUT/evaluated/*.zip."),
     tracks: str = typer.Option(..., "--tracks", help="Selection tracks (train, dev or val split, or procedural; "
                                                      "never test), comma-separated as for evaluate."),
     episodes: int = typer.Option(1, "--episodes", min=1, help="Episodes per track (seeded start jitter)."),
@@ -233,6 +252,7 @@ def select_agent_command(
     import json
 
     from racing.agents.checkpoint import CheckpointError, copy_checkpoint
+    from racing.agents.ensemble import read_manifest, write_manifest
     from racing.agents.select import best_checkpoint, score_checkpoints
     from racing.evaluation.rollout import EpisodeCap
     from racing.tracks.io import atomic_write_text
@@ -261,7 +281,10 @@ def select_agent_command(
         atomic_write_text(json_out, json.dumps(document, indent=1) + "\n")
         typer.echo(f"wrote {json_out}")
     if out is not None:
-        copy_checkpoint(best.path, out)
+        if best.path.suffix.lower() == ".json":
+            write_manifest(read_manifest(best.path), out)
+        else:
+            copy_checkpoint(best.path, out)
         typer.echo(f"copied {best.path} to {out}")
 
 
@@ -270,7 +293,8 @@ def _driver_factories(drivers: str, agent: Path | None, perception: Path | None,
     Without ``agent``, sonar is the shipped agent and pixels the agent of the shipped CNNs."""
     from functools import partial
 
-    from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+    from racing.agents.ensemble import load_sonar_driver
+    from racing.agents.policy import SHIPPED_AGENT
     from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
     from racing.coupling.coupled import SHIPPED_COUPLED
     from racing.perception.checkpoint import DEFAULT_WEIGHTING, shipped_perception
@@ -297,7 +321,7 @@ def _driver_factories(drivers: str, agent: Path | None, perception: Path | None,
     factories = {}
     for name in dict.fromkeys(names):
         if name == "sonar":
-            factories["sonar"] = partial(SonarAgent.load, agent_path)
+            factories["sonar"] = partial(load_sonar_driver, agent_path)
         elif name == "coupled":
             factories["coupled"] = partial(PixelDriver.load, SHIPPED_COUPLED / "agent.zip",
                                            SHIPPED_COUPLED / "perception.safetensors")
@@ -313,8 +337,9 @@ def _driver_factories(drivers: str, agent: Path | None, perception: Path | None,
 def evaluate(
     driver: str = typer.Option("sonar", "--driver",
                                help=f"Who drives, comma-separated for side-by-side rows: {', '.join(DRIVERS)}."),
-    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for sonar and pixels; by default the "
-                                                     "shipped agent (sonar) and the shipped CNNs' agent (pixels)."),
+    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for sonar and pixels (or, for sonar, an "
+                                                     "ensemble manifest); by default the shipped agent (sonar) and "
+                                                     "the shipped CNNs' agent (pixels)."),
     perception: Path = typer.Option(None, "--perception", help="pixels: a CNN checkpoint instead of a shipped one."),
     weighting: str = typer.Option(None, "--weighting",
                                   help="pixels: the shipped CNN of this loss weighting (uniform, heuristic, gradient; "

@@ -107,6 +107,28 @@ def test_select_agent_keeps_the_checkpoint_that_drives_furthest(tmp_path, circle
     assert result.exit_code == 2 and "its env or policy differs" in result.output and not (tmp_path / "a.zip").exists()
 
 
+def test_an_ensemble_is_made_scored_and_driven_like_a_checkpoint(tmp_path, circle_track_file):
+    from racing.agents.policy import SHIPPED_AGENT
+
+    manifest, chosen, report = tmp_path / "pair.json", tmp_path / "chosen.json", tmp_path / "select.json"
+    result = runner.invoke(app, ["ensemble-agent", str(SHIPPED_AGENT), str(SHIPPED_AGENT), "--out", str(manifest)])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["select-agent", str(SHIPPED_AGENT), str(manifest), "--tracks", str(circle_track_file),
+                                 "--workers", "1", "--json", str(report), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    single, pair = json.loads(report.read_text())["checkpoints"]
+    assert pair["mean_m"] == single["mean_m"] and pair["num_timesteps"] == 2 * single["num_timesteps"]
+    result = runner.invoke(app, ["select-agent", str(manifest), "--tracks", str(circle_track_file), "--workers", "1",
+                                 "--out", str(chosen), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(chosen.read_text())["members"] == json.loads(manifest.read_text())["members"]
+    result = runner.invoke(app, ["evaluate", "--agent", str(chosen), "--tracks", str(circle_track_file), "--episodes",
+                                 "1", "--max-laps", "1", "--workers", "1", "--no-progress"])
+    assert result.exit_code == 0 and "circle" in result.output, result.output
+    result = runner.invoke(app, ["ensemble-agent", str(SHIPPED_AGENT), str(SHIPPED_AGENT), "--out", str(tmp_path / "e.zip")])
+    assert result.exit_code == 2 and "is a .json file" in result.output
+
+
 def test_train_agent_rejects_bad_config_and_held_out_tracks(tmp_path):
     config = tmp_path / "agent.toml"
     config.write_text("n_env = 2\n")

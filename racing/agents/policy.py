@@ -176,6 +176,11 @@ class SonarAgent:
         return cls(policy, config.env_config(), metadata)
 
     @property
+    def num_timesteps(self) -> int:
+        """Training steps behind these weights, from the checkpoint's metadata."""
+        return int(self.metadata.get("num_timesteps", 0))
+
+    @property
     def num_rays(self) -> int:
         return self.policy.observation_space.shape[0] - (4 if self.env_config.include_pose else 2)
 
