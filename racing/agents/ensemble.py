@@ -1,8 +1,9 @@
 """Several sonar agents driving as one: the mean of their deterministic actions.
 
 Checkpoints of one run score far apart on held-out tracks, so any one of them is partly a lucky
-draw; averaging the actions of agents trained apart is the usual way to spend that variance.
-An ensemble is a small JSON manifest beside its members' checkpoints::
+draw; averaging the actions of agents trained apart is a common remedy for such variance, and
+this module lets it be scored like any agent (the one ensemble tried so far drove worse than its
+best member: `models/sonar-agent/README.md`). An ensemble is a small JSON manifest beside its members' checkpoints::
 
     {"format": "racing-agent-ensemble", "format_version": 1, "members": ["a.zip", "b.zip"]}
 
