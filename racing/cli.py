@@ -6,10 +6,10 @@ from pathlib import Path
 
 import typer
 
-from racing.tracks.catalog import resolve_track, shipped_tracks
+from racing.tracks.catalog import report_tracks, resolve_track, shipped_tracks
 from racing.tracks.errors import TrackError
 from racing.tracks.generator import generate_track_spec
-from racing.tracks.geometry import REPORT_SPLITS, SPLITS, build_track, fit_widths_to_turns
+from racing.tracks.geometry import SPLITS, build_track, fit_widths_to_turns
 from racing.tracks.io import read_racetrack_csv, write_track_spec
 from racing.tracks.torcs import read_torcs_track
 
@@ -134,8 +134,9 @@ DRIVERS = ("sonar", "pixels", "coupled")
 
 
 def parse_tracks(spec: str) -> list[str]:
-    """``all`` (the train, dev and test tracks; the ``val`` circuits by ``split:val``), ``split:NAME``,
-    shipped names, track files or ``procedural[:STYLE]:SEED``, comma-separated."""
+    """``all`` (the train, dev and test tracks outside the circuit pools; the pools' circuits by
+    ``split:train`` and ``split:val``), ``split:NAME``, shipped names, track files or
+    ``procedural[:STYLE]:SEED``, comma-separated."""
     from racing.tracks.catalog import tracks_in_split
 
     sources: list[str] = []
@@ -143,8 +144,7 @@ def parse_tracks(spec: str) -> list[str]:
         if not item:
             continue
         if item == "all":
-            sources += [t.name for t in sorted(shipped_tracks(), key=lambda t: (SPLITS.index(t.split), t.name))
-                        if t.split in REPORT_SPLITS]
+            sources += [t.name for t in report_tracks()]
         elif item.startswith("split:"):
             split = item.split(":", 1)[1]
             if split not in SPLITS:
@@ -345,7 +345,7 @@ def evaluate(
                                   help="pixels: the shipped CNN of this loss weighting (uniform, heuristic, gradient; "
                                        "comma-separated or all). Default: the shipped default CNN."),
     tracks: str = typer.Option("split:dev,split:test", "--tracks",
-                               help="all (the train, dev and test tracks), split:train|dev|val|test, "
+                               help="all (the train, dev and test tracks, not the circuit pools), split:train|dev|val|test, "
                                     "track names or files, comma-separated."),
     episodes: int = typer.Option(5, "--episodes", min=1, help="Episodes per track (seeded start jitter)."),
     seed: int = typer.Option(0, "--seed", help="Episode k of every track uses seed + k."),

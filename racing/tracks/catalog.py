@@ -7,10 +7,13 @@ import os
 from pathlib import Path
 
 from racing.tracks.errors import TrackError
-from racing.tracks.geometry import Track
+from racing.tracks.geometry import REPORT_SPLITS, SPLITS, Track
 from racing.tracks.io import load_track
 
 TRACKS_DIR = Path(os.environ.get("RACING_TRACKS_DIR", Path(__file__).resolve().parents[2] / "tracks"))
+CIRCUIT_POOLS = ("training-circuits", "validation")
+"""Folders of ``TRACKS_DIR`` holding pools of imported circuits, outside ``--tracks all``: the
+circuits trained on beside the train track (split ``train``) and the validation circuits (``val``)."""
 
 
 def track_files() -> list[Path]:
@@ -50,6 +53,14 @@ def resolve_track(name_or_path: str | Path) -> Track:
             return track
     names = ", ".join(p.stem for p in track_files())
     raise TrackError(name_or_path, f"no such track; shipped tracks are: {names}")
+
+
+def report_tracks() -> list[Track]:
+    """The tracks ``--tracks all`` names and every model card reports, by split then name: the
+    train, dev and test tracks outside the circuit pools."""
+    pools = {TRACKS_DIR / pool for pool in CIRCUIT_POOLS}
+    tracks = [load_track_cached(p) for p in track_files() if not pools & set(p.parents)]
+    return sorted((t for t in tracks if t.split in REPORT_SPLITS), key=lambda t: (SPLITS.index(t.split), t.name))
 
 
 def tracks_in_split(split: str) -> list[Track]:

@@ -152,11 +152,14 @@ def test_shipped_tracks_meet_the_brief():
     assert (hard.width_left_m + hard.width_right_m).min() <= 10.0  # narrow parts
 
 
-def test_validation_circuits_are_their_own_split_outside_all():
+def test_circuit_pools_are_outside_all():
     from racing.cli import parse_tracks
 
     val = parse_tracks("split:val")
-    assert len(val) == 18 and "Austin" in val and "Zandvoort" in val
+    assert len(val) == 9 and "Brands Hatch" in val and "Zandvoort" in val
+    train = parse_tracks("split:train")
+    assert len(train) == 10 and "Sweepfield" in train and "Austin" in train
     everything = parse_tracks("all")
-    assert not set(val) & set(everything)
+    assert len(everything) == 9 and everything[:2] == ["Sweepfield", "Meadow"]
+    assert not set(val) & set(everything) and set(train) & set(everything) == {"Sweepfield"}
     assert {resolve_track(name).split for name in everything} == {"train", "dev", "test"}
