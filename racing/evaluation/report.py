@@ -35,6 +35,7 @@ def summarise(results: Sequence[EpisodeResult], driver: str = "sonar") -> list[d
             "full_lap": any(e.laps >= 1 for e in episodes),
             "episodes_with_full_lap": sum(e.laps >= 1 for e in episodes),
             "mean_speed_mps": round(float(np.mean([e.mean_speed_mps for e in episodes])), 2),
+            "steer_change": round(float(np.mean([e.steer_change for e in episodes])), 3),
             "ends": dict(sorted(Counter(e.end for e in episodes).items())),
         })
     return rows
@@ -43,15 +44,15 @@ def summarise(results: Sequence[EpisodeResult], driver: str = "sonar") -> list[d
 def format_table(rows: Sequence[dict], cap: EpisodeCap) -> str:
     """A fixed-width table: roll-out distance per track and driver, with laps and end reasons."""
     header = (f"{'track':<14} {'split':<6} {'driver':<16} {'min m':>8} {'mean m':>8} {'max m':>8} "
-              f"{'laps':>5} {'full lap':>9} {'km/h':>6}  ends")
+              f"{'laps':>5} {'full lap':>9} {'km/h':>6} {'dsteer':>6}  ends")
     lines = [header, "-" * len(header)]
     for r in rows:
         ends = ", ".join(f"{k} {v}" for k, v in r["ends"].items())
         full = f"{'yes' if r['full_lap'] else 'no'} {r['episodes_with_full_lap']}/{r['episodes']}"
         lines.append(f"{r['track']:<14} {r['split']:<6} {r['driver']:<16} {r['min_m']:>8.0f} {r['mean_m']:>8.0f} "
-                     f"{r['max_m']:>8.0f} {r['laps']:>5} {full:>9} {r['mean_speed_mps'] * 3.6:>6.0f}  {ends}")
+                     f"{r['max_m']:>8.0f} {r['laps']:>5} {full:>9} {r['mean_speed_mps'] * 3.6:>6.0f} {r['steer_change']:>6.3f}  {ends}")
     lines.append(f"episodes capped at {cap.max_laps} laps or {cap.max_sim_time_s:.0f} simulated seconds; "
-                 "distance is progress along the centre line")
+                 "distance is progress along the centre line; dsteer: mean change of the steering a step")
     return "\n".join(lines)
 
 

@@ -53,6 +53,7 @@ class EpisodeResult:
     end: str  # off_track, crashed, stuck, backwards, lap_limit or time_limit
     sim_time_s: float
     steps: int
+    steer_change: float  # mean absolute change of the (clipped) steering action from one step to the next, 0-2
 
     @property
     def mean_speed_mps(self) -> float:
@@ -70,12 +71,22 @@ def make_eval_env(driver: Driver, track: str, cap: EpisodeCap, render_mode: str 
 
 def run_episode(driver: Driver, env, episode: int, seed: int,
                 on_step: Callable[[object, dict], None] | None = None) -> EpisodeResult:
-    """Drive one episode from ``env.reset(seed=seed)`` until it terminates or is truncated."""
+    """Drive one episode from ``env.reset(seed=seed)`` until it terminates or is truncated.
+
+    Besides the distance it measures how steadily the driver steers (``steer_change``): a policy
+    that weaves changes its steering by far more per step than one that holds a line."""
     driver.reset()
     observation, info = env.reset(seed=seed)
     steps = 0
+    steer_changes = 0.0
+    last_steer = None
     while True:
-        observation, _, terminated, truncated, info = env.step(driver.act(observation, info))
+        action = driver.act(observation, info)
+        steer = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
+        if last_steer is not None:
+            steer_changes += abs(steer - last_steer)
+        last_steer = steer
+        observation, _, terminated, truncated, info = env.step(action)
         steps += 1
         if on_step is not None:
             on_step(env, info)
@@ -85,7 +96,8 @@ def run_episode(driver: Driver, env, episode: int, seed: int,
     loaded = env.unwrapped.track
     return EpisodeResult(track=loaded.name, split=loaded.split, episode=episode, seed=seed,
                          distance_m=float(info["distance_m"]), laps=int(info["laps"]), end=end,
-                         sim_time_s=float(info["sim_time_s"]), steps=steps)
+                         sim_time_s=float(info["sim_time_s"]), steps=steps,
+                         steer_change=steer_changes / max(steps - 1, 1))
 
 
 def episode_seed(seed: int, episode: int) -> int:

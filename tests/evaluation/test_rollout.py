@@ -30,6 +30,18 @@ class BrakingDriver:
         return np.array([0.0, -1.0], dtype=np.float32)
 
 
+@dataclass
+class WeavingDriver(BrakingDriver):
+    """Holds the brake and swings the steering from ``amplitude`` to ``-amplitude`` every step."""
+
+    amplitude: float = 0.4
+    step: int = 0
+
+    def act(self, observation, info):
+        self.step += 1
+        return np.array([self.amplitude * (-1) ** self.step, -1.0], dtype=np.float32)
+
+
 @pytest.fixture
 def circle(write_track):
     return write_track(circle_track_dict(radius_m=120.0, half_width_m=6.0))
@@ -83,3 +95,14 @@ def test_summary_table_json_and_plot(circle, tmp_path):
 def test_parallel_workers_give_the_same_results(circle):
     kwargs = dict(tracks=[str(circle)], episodes=2, seed=5, cap=EpisodeCap(max_laps=1), progress=False)
     assert evaluate(CentreLineDriver, workers=2, **kwargs) == evaluate(CentreLineDriver, workers=1, **kwargs)
+
+
+def test_steer_change_measures_weaving_on_the_clipped_action(circle):
+    steady, = evaluate(BrakingDriver, [str(circle)], episodes=1, seed=0, workers=1, progress=False)
+    weaving, = evaluate(partial(WeavingDriver, amplitude=0.4), [str(circle)], episodes=1, seed=0, workers=1,
+                        progress=False)
+    beyond_lock, = evaluate(partial(WeavingDriver, amplitude=1.5), [str(circle)], episodes=1, seed=0, workers=1,
+                            progress=False)
+    assert steady.steer_change == 0.0 and weaving.steps > 10
+    assert weaving.steer_change == pytest.approx(0.8) and beyond_lock.steer_change == pytest.approx(2.0)
+    assert summarise([weaving], "weaving")[0]["steer_change"] == 0.8
