@@ -345,8 +345,8 @@ def evaluate(
                                   help="pixels: the shipped CNN of this loss weighting (uniform, heuristic, gradient; "
                                        "comma-separated or all). Default: the shipped default CNN."),
     tracks: str = typer.Option("split:dev,split:test", "--tracks",
-                               help="all (the train, dev and test tracks, not the circuit pools), split:train|dev|val|test, "
-                                    "track names or files, comma-separated."),
+                               help="all (the train, dev and test tracks, not the circuit pools), "
+                                    "split:train|dev|val|test, track names or files, comma-separated."),
     episodes: int = typer.Option(5, "--episodes", min=1, help="Episodes per track (seeded start jitter)."),
     seed: int = typer.Option(0, "--seed", help="Episode k of every track uses seed + k."),
     max_laps: int = typer.Option(3, "--max-laps", min=1, help="Episode cap in laps."),

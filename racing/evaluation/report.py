@@ -50,7 +50,8 @@ def format_table(rows: Sequence[dict], cap: EpisodeCap) -> str:
         ends = ", ".join(f"{k} {v}" for k, v in r["ends"].items())
         full = f"{'yes' if r['full_lap'] else 'no'} {r['episodes_with_full_lap']}/{r['episodes']}"
         lines.append(f"{r['track']:<14} {r['split']:<6} {r['driver']:<16} {r['min_m']:>8.0f} {r['mean_m']:>8.0f} "
-                     f"{r['max_m']:>8.0f} {r['laps']:>5} {full:>9} {r['mean_speed_mps'] * 3.6:>6.0f} {r['steer_change']:>6.3f}  {ends}")
+                     f"{r['max_m']:>8.0f} {r['laps']:>5} {full:>9} {r['mean_speed_mps'] * 3.6:>6.0f} "
+                     f"{r['steer_change']:>6.3f}  {ends}")
     lines.append(f"episodes capped at {cap.max_laps} laps or {cap.max_sim_time_s:.0f} simulated seconds; "
                  "distance is progress along the centre line; dsteer: mean change of the steering a step")
     return "\n".join(lines)
