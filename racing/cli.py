@@ -246,18 +246,28 @@ def tracks_reference(
 
 @app.command()
 def bench(
-    steps: int = typer.Option(10_000, min=1000, help="Env steps per run and mode (resets included)."),
+    steps: int = typer.Option(None, min=1000, help="Env steps per run and mode (resets included; default 10,000); "
+                              "with --train, training steps from step 0 (default 131,072)."),
     repeats: int = typer.Option(3, min=1, help="Runs per mode; the median is reported."),
     track: str = typer.Option("sweepfield", help="Track to drive."),
     modes: str = typer.Option("sonar,camera", help="Comma-separated observation modes."),
     seed: int = typer.Option(0, callback=_seed),
+    train: bool = typer.Option(False, "--train", help="Time PPO training instead: the --config recipe from step "
+                               "0, split into setup, reset, step, policy, update and rest (all cores)."),
+    config: Path = typer.Option(Path("pipelines/sonar_agent.toml"), "--config",
+                                help="--train: the recipe (AgentConfig TOML); the shipped agent's by default."),
 ) -> None:
-    """Env steps per second and real-time factor on one core, and where the time goes."""
+    """Env steps per second and real-time factor on one core, and where the time goes; with
+    --train, training steps per second of a recipe."""
     import datetime
     import platform
 
     from racing.bench import bench_mode, pinned_to_one_core
 
+    if train:
+        _bench_training(config, steps or 131_072)
+        return
+    steps = steps or 10_000
     mode_list = [m.strip() for m in modes.split(",") if m.strip()]
     for mode in mode_list:
         if mode not in ("sonar", "camera", "both"):
@@ -346,6 +356,31 @@ def train_agent_command(
     best = "" if result.best_eval_mean_m is None else f"; best eval-track mean {result.best_eval_mean_m:.0f} m in {result.best_path}"
     typer.echo(f"trained {result.num_timesteps:,} steps in {result.wall_time_s / 60:.1f} min; "
                f"last checkpoint {result.last_path}{best}")
+
+
+def _bench_training(config: Path, steps: int) -> None:
+    """``racing bench --train``: one training run of the recipe, its rate and the split of its time."""
+    import datetime
+    import platform
+
+    import os
+
+    import torch
+
+    from racing.agents.bench import PARTS, bench_training
+    from racing.agents.config import AgentConfig, ConfigError
+
+    try:
+        agent_config = AgentConfig.from_toml(config)
+        typer.echo(f"racing bench --train, {datetime.date.today()}, {platform.machine()}, python "
+                   f"{platform.python_version()}, torch {torch.__version__}, {len(os.sched_getaffinity(0))} cores")
+        typer.echo(f"recipe {config}: {agent_config.n_envs} envs, seed {agent_config.seed}, {steps:,} steps from "
+                   "step 0, no eval callback")
+        r = bench_training(agent_config, steps)
+    except (ConfigError, TrackError) as err:
+        _fail(str(err))
+    typer.echo(f"{r.steps:,} steps in {r.seconds:.1f} s: {r.steps_per_s:.0f} steps/s, {r.resets:,} resets")
+    typer.echo("  ".join(f"{k} {r.breakdown_s[k]:.1f} s ({r.breakdown_s[k] / r.seconds:.0%})" for k in PARTS))
 
 
 @app.command("select-agent")
@@ -1091,7 +1126,7 @@ def evaluate_oracle_command(
     segmenter: Path = typer.Option(None, "--segmenter", help="Also score this segmenter's maps (the true "
                                    "segmentation's one-hot, the upper bound, is always scored)."),
     sonarnet: Path = typer.Option(None, "--sonarnet", help="The ray CNN beside it; the shipped default by default."),
-    mode: str = typer.Option("weighted", "--mode", help="Reduce mode: threshold or weighted."),
+    mode: str = typer.Option("threshold", "--mode", help="Reduce mode: threshold or weighted."),
     t: float = typer.Option(0.5, "--t", help="The threshold mode's confidence t.", callback=_finite),
     cut: float = typer.Option(0.5, "--cut", help="A pixel scoring at least this is drivable for the rays.",
                               callback=_finite),
@@ -1150,7 +1185,7 @@ def plot_oracle_command(
     index: int = typer.Option(None, "--index", min=0, help="The frame; by default one drawn with --seed."),
     seed: int = typer.Option(0, "--seed", help="Draws the frame (the same frame for every segmenter).",
                              callback=_seed),
-    mode: str = typer.Option("weighted", "--mode", help="Reduce mode the rays are measured in."),
+    mode: str = typer.Option("threshold", "--mode", help="Reduce mode the rays are measured in."),
     t: float = typer.Option(0.5, "--t", help="The threshold mode's confidence t.", callback=_finite),
     cut: float = typer.Option(0.5, "--cut", help="A pixel scoring at least this is drivable.", callback=_finite),
     smoothing: float = typer.Option(1.0, "--smoothing", help="Gaussian smoothing sigma in pixels (0: none).",

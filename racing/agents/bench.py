@@ -1,0 +1,71 @@
+"""``racing bench --train``: PPO training throughput from step 0 on a recipe, and where the time goes.
+
+The run is the recipe's own training (:func:`~racing.agents.train.make_train_vec_env` and
+:func:`~racing.agents.train.build_model`, the same seed and pool) for N steps, without the
+evaluation callback: scoring on the eval tracks is evaluation, not training. Four parts are
+timed by wrapping the methods that do them: track resets and env steps (``TrackEnv.reset`` and
+``.step`` of every training env), the policy's forward pass in the rollouts, and the PPO update
+(``train``). What is left (vec-env and wrapper overhead, the rollout buffer, advantages, reward
+normalisation) is "rest". Building the envs and the pool is "setup", counted in the total.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import torch
+from stable_baselines3.common.vec_env import VecNormalize
+
+from racing.agents.config import AgentConfig
+from racing.agents.train import build_model, check_train_tracks, make_train_vec_env
+from racing.bench import Timed
+
+PARTS = ("setup", "reset", "step", "policy", "update", "rest")
+
+
+@dataclass(frozen=True)
+class TrainBenchResult:
+    steps: int
+    resets: int
+    seconds: float  # setup included
+    steps_per_s: float  # steps / seconds
+    breakdown_s: dict[str, float]  # PARTS → seconds in all
+
+
+class _Counted(Timed):
+    """A :class:`Timed` that also counts its calls."""
+
+    def __init__(self, method, totals: dict, key: str, counts: dict) -> None:
+        super().__init__(method, totals, key)
+        self.counts = counts
+
+    def __call__(self, *args, **kwargs):
+        self.counts[self.key] += 1
+        return super().__call__(*args, **kwargs)
+
+
+def bench_training(config: AgentConfig, steps: int) -> TrainBenchResult:
+    """Train ``config`` from step 0 for ``steps`` steps (rounded up to whole rollouts, as PPO does)."""
+    config = replace(config, total_steps=steps)
+    check_train_tracks(config)
+    torch.set_num_threads(config.torch_threads)
+    totals = dict.fromkeys(PARTS, 0.0)
+    counts = {"reset": 0}
+    start = time.perf_counter()
+    vec_env = make_train_vec_env(config)
+    model = build_model(config, vec_env)
+    totals["setup"] = time.perf_counter() - start
+    envs = (vec_env.venv if isinstance(vec_env, VecNormalize) else vec_env).envs
+    for env in envs:
+        base = env.unwrapped
+        base.reset = _Counted(base.reset, totals, "reset", counts)
+        base.step = Timed(base.step, totals, "step")
+    model.policy.forward = Timed(model.policy.forward, totals, "policy")  # the rollouts' forward; updates use evaluate_actions
+    model.train = Timed(model.train, totals, "update")
+    model.learn(total_timesteps=steps, progress_bar=False)
+    seconds = time.perf_counter() - start
+    vec_env.close()
+    totals["rest"] = seconds - sum(totals[k] for k in PARTS if k != "rest")
+    done = int(model.num_timesteps)
+    return TrainBenchResult(done, counts["reset"], seconds, done / seconds, totals)
