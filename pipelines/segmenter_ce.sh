@@ -2,7 +2,10 @@
 # Recipe of models/segmenter-ce: SegNet (racing/perception/segmentation.py) trained with per-pixel
 # cross-entropy on the masks of pipelines/perception.sh's dataset (30k/3k/3k frames). For the
 # 2 shared CPU cores it was made on, it learns from a seeded random 12,000 of the 30,000 train
-# frames for 3 epochs in batches of 16; choose on dev (best dev loss), report on the whole test split.
+# frames, in batches of 16: 3 epochs at a peak learning rate of 1e-3 (runs/segmenter-ce-pretrain,
+# the start of all three segmenters), then 3 more CE epochs at 3e-4, the budget the Wasserstein
+# segmenters spend on their own loss. Each stage keeps its best-on-dev epoch; reported on the
+# whole test split.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -10,9 +13,13 @@ cd "$(dirname "$0")/.."
 racing collect --agent models/sonar-agent-uniform/agent.zip --out data/perception --seed 0 \
     --procedural-tracks 150 --procedural-style flowing+technical+circuit
 racing train-perception --task segmentation --loss ce --data data/perception --max-train-frames 12000 \
-    --epochs 3 --batch-size 16 --seed 0 --threads 2 --out runs/segmenter-ce
+    --epochs 3 --batch-size 16 --seed 0 --threads 2 --out runs/segmenter-ce-pretrain
+racing train-perception --task segmentation --loss ce --init runs/segmenter-ce-pretrain/perception.safetensors \
+    --data data/perception --max-train-frames 12000 --epochs 3 --batch-size 16 --lr 3e-4 --seed 0 --threads 1 \
+    --out runs/segmenter-ce
 mkdir -p models/segmenter-ce
 cp runs/segmenter-ce/{perception.safetensors,metrics.json,history.json,loss_curves.png} models/segmenter-ce/
+cp runs/segmenter-ce-pretrain/history.json models/segmenter-ce/history_pretrain.json
 racing evaluate-perception --perception models/segmenter-ce/perception.safetensors --data data/perception \
     --split test --json models/segmenter-ce/eval_test.json --plot models/segmenter-ce/confusion.png \
     --sample models/segmenter-ce/sample.png --seed 0

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Recipe of models/segmenter-wasserstein: models/segmenter-ce fine-tuned with the closed-form
+# Recipe of models/segmenter-wasserstein: the CE pre-training of pipelines/segmenter_ce.sh fine-tuned with the closed-form
 # Wasserstein loss under the hand-set asymmetric ground matrix pipelines/ground_matrix.toml (the
 # paper pre-trains with CE, then trains with the Wasserstein loss). Same 12,000-frame train
 # subset (same seed) and batches of 16 as the CE model, 3 epochs at a peak learning rate of 3e-4; choose on dev,
@@ -7,13 +7,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-[ -f models/segmenter-ce/perception.safetensors ] || pipelines/segmenter_ce.sh
+[ -f runs/segmenter-ce-pretrain/perception.safetensors ] || pipelines/segmenter_ce.sh
 racing train-perception --task segmentation --loss wasserstein --ground-matrix pipelines/ground_matrix.toml \
-    --init models/segmenter-ce/perception.safetensors --data data/perception --max-train-frames 12000 \
+    --init runs/segmenter-ce-pretrain/perception.safetensors --data data/perception --max-train-frames 12000 \
     --epochs 3 --batch-size 16 --lr 3e-4 --seed 0 --threads 1 --out runs/segmenter-wasserstein
 mkdir -p models/segmenter-wasserstein
 cp runs/segmenter-wasserstein/{perception.safetensors,metrics.json,history.json,loss_curves.png} \
     models/segmenter-wasserstein/
+cp pipelines/ground_matrix.toml models/segmenter-wasserstein/  # D ships with the model (also in the checkpoint header)
 racing evaluate-perception --perception models/segmenter-wasserstein/perception.safetensors --data data/perception \
     --split test --json models/segmenter-wasserstein/eval_test.json --plot models/segmenter-wasserstein/confusion.png \
     --sample models/segmenter-wasserstein/sample.png --seed 0

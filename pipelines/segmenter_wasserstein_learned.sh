@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Recipe of models/segmenter-wasserstein-learned: models/segmenter-ce fine-tuned with the
+# Recipe of models/segmenter-wasserstein-learned: the CE pre-training of pipelines/segmenter_ce.sh fine-tuned with the
 # Wasserstein loss under a ground matrix D learned as in the paper's §3.2, from 1 - I: 3 rounds,
 # each (B) D from the l1 distances of the class centres of the normalised last-layer activations,
 # blended with the current D (kappa 10, 5, 0), then (A) 2,000 steps of an A2C driver on the
@@ -10,9 +10,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-[ -f models/segmenter-ce/perception.safetensors ] || pipelines/segmenter_ce.sh
+[ -f runs/segmenter-ce-pretrain/perception.safetensors ] || pipelines/segmenter_ce.sh
 racing train-perception --task segmentation --loss wasserstein-learned --rounds 3 --rl-steps 2000 \
-    --ground-matrix pipelines/ground_matrix.toml --init models/segmenter-ce/perception.safetensors \
+    --ground-matrix pipelines/ground_matrix.toml --init runs/segmenter-ce-pretrain/perception.safetensors \
     --data data/perception --max-train-frames 12000 --epochs 1 --batch-size 16 --lr 3e-4 --seed 0 --threads 1 \
     --out runs/segmenter-wasserstein-learned
 mkdir -p models/segmenter-wasserstein-learned
