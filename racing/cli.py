@@ -465,15 +465,21 @@ def sweep(
 def _driver_factories(drivers: str, agent: Path | None, perception: Path | None, weighting: str | None,
                       segmenter: Path | None = None) -> dict:
     """label → a picklable factory of the driver, for each ``--driver`` (and each pixels weighting).
-    Without ``agent``, sonar is the shipped agent and pixels the agent of the shipped CNNs (oracle's
-    too); oracle segments with ``segmenter`` or the shipped one, oracle-truth reads the true
-    segmentation (a diagnostic, not a pixel driver)."""
+
+    Without ``agent``: sonar is the shipped agent; pixels is the shipped pixel pipeline (the
+    shipped agent on the Oracle's rays from the shipped segmenter), or with ``perception`` that
+    checkpoint's default agent (a ray CNN's is the agent it was trained for), or with
+    ``weighting`` the shipped ray CNNs with their agent; oracle is the pixel pipeline's agent on
+    ``segmenter`` (or the shipped one), oracle-truth on the true segmentation (a diagnostic, not a
+    pixel driver)."""
     from functools import partial
 
     from racing.agents.policy import SHIPPED_AGENT, SonarAgent
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
     from racing.coupling.coupled import SHIPPED_COUPLED
-    from racing.perception.checkpoint import DEFAULT_WEIGHTING, shipped_perception
+    from racing.coupling.oracle_driver import OracleDriver, shipped_segmenter
+    from racing.coupling.pixel_driver import (PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION, RAY_CNN_AGENT,
+                                              PixelDriver, load_pixel_driver)
+    from racing.perception.checkpoint import shipped_perception
     from racing.perception.weighting import WEIGHTINGS
 
     names = [d.strip() for d in drivers.split(",") if d.strip()]
@@ -483,34 +489,30 @@ def _driver_factories(drivers: str, agent: Path | None, perception: Path | None,
               f"choose from {', '.join(DRIVERS)}")
     if perception is not None and weighting is not None:
         _fail("--perception and --weighting both choose the CNN; give one")
-    if weighting is None:
-        weightings = [DEFAULT_WEIGHTING]
-    elif weighting == "all":
+    weightings = []
+    if weighting == "all":
         weightings = list(WEIGHTINGS)
-    else:
+    elif weighting is not None:
         weightings = [w.strip() for w in weighting.split(",") if w.strip()]
         bad = [w for w in weightings if w not in WEIGHTINGS]
         if bad or not weightings:
             _fail(f"--weighting: unknown weighting {', '.join(map(repr, bad)) or repr(weighting)}; choose from "
                   f"{', '.join(WEIGHTINGS)} or all")
-    agent_path, pixel_agent_path = agent or SHIPPED_AGENT, agent or PIXEL_PIPELINE_AGENT
     factories = {}
     for name in dict.fromkeys(names):
         if name == "sonar":
-            factories["sonar"] = partial(SonarAgent.load, agent_path)
+            factories["sonar"] = partial(SonarAgent.load, agent or SHIPPED_AGENT)
         elif name == "coupled":
             factories["coupled"] = partial(PixelDriver.load, SHIPPED_COUPLED / "agent.zip",
                                            SHIPPED_COUPLED / "perception.safetensors")
         elif name in ("oracle", "oracle-truth"):
-            from racing.coupling.oracle_driver import OracleDriver, shipped_segmenter
-
-            factories[name] = partial(OracleDriver.load, pixel_agent_path,
+            factories[name] = partial(OracleDriver.load, agent or PIXEL_PIPELINE_AGENT,
                                       (segmenter or shipped_segmenter()) if name == "oracle" else None)
-        elif perception is not None:
-            factories["pixels"] = partial(PixelDriver.load, pixel_agent_path, perception)
-        else:
+        elif weightings:
             for w in weightings:
-                factories[f"pixels:{w}"] = partial(PixelDriver.load, pixel_agent_path, shipped_perception(w))
+                factories[f"pixels:{w}"] = partial(PixelDriver.load, agent or RAY_CNN_AGENT, shipped_perception(w))
+        else:
+            factories["pixels"] = partial(load_pixel_driver, agent, perception or PIXEL_PIPELINE_PERCEPTION)
     return factories
 
 
@@ -518,12 +520,14 @@ def _driver_factories(drivers: str, agent: Path | None, perception: Path | None,
 def evaluate(
     driver: str = typer.Option("sonar", "--driver",
                                help=f"Who drives, comma-separated for side-by-side rows: {', '.join(DRIVERS)}."),
-    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for sonar and pixels; by default the "
-                                                     "shipped agent (sonar) and the shipped CNNs' agent (pixels)."),
-    perception: Path = typer.Option(None, "--perception", help="pixels: a CNN checkpoint instead of a shipped one."),
+    agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for every driver but coupled; by "
+                                                     "default the shipped agent (a ray CNN's: the agent it was "
+                                                     "trained for)."),
+    perception: Path = typer.Option(None, "--perception", help="pixels: a segmenter (driven through the Oracle) or "
+                                    "a ray CNN checkpoint instead of the shipped segmenter."),
     weighting: str = typer.Option(None, "--weighting",
-                                  help="pixels: the shipped CNN of this loss weighting (uniform, heuristic, gradient; "
-                                       "comma-separated or all). Default: the shipped default CNN."),
+                                  help="pixels: the shipped ray CNN of this loss weighting (uniform, heuristic, "
+                                       "gradient; comma-separated or all), with its agent."),
     segmenter: Path = typer.Option(None, "--segmenter", help="oracle: a segmenter (SegNet) checkpoint; by default "
                                    "models/segmenter-ce."),
     tracks: str = typer.Option("split:dev,split:test", "--tracks",
@@ -553,7 +557,6 @@ def evaluate(
 
     from racing.agents.checkpoint import CheckpointError
     from racing.agents.policy import SHIPPED_AGENT
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
     from racing.evaluation.report import format_table, plot_distances, side_by_side, summarise, write_json
     from racing.evaluation.rollout import EpisodeCap
     from racing.evaluation.rollout import evaluate as run_evaluation
@@ -580,9 +583,8 @@ def evaluate(
     rows = side_by_side([row for label, found in results.items() for row in summarise(found, label, cap)])
     typer.echo(format_table(rows, cap))
     if json_out is not None:
-        meta = {"drivers": list(factories), "agent": str(agent or SHIPPED_AGENT),
-                "pixels_agent": str(agent or PIXEL_PIPELINE_AGENT), "seed": seed,
-                "perception": str(perception) if perception is not None else None}
+        meta = {"drivers": list(factories), "seed": seed,
+                "loaded": {label: [str(a) for a in factory.args if a is not None] for label, factory in factories.items()}}
         if "oracle" in factories:
             from racing.coupling.oracle_driver import shipped_segmenter
 
@@ -615,7 +617,7 @@ def telemetry(
     ctx: typer.Context,
     driver: str = typer.Option("sonar", "--driver", help=f"Who drives, comma-separated: {', '.join(DRIVERS)}."),
     agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for sonar and pixels (as for evaluate)."),
-    perception: Path = typer.Option(None, "--perception", help="pixels: a CNN checkpoint instead of a shipped one."),
+    perception: Path = typer.Option(None, "--perception", help="pixels: a segmenter or ray CNN checkpoint instead of the shipped segmenter."),
     weighting: str = typer.Option(None, "--weighting", help="pixels: the shipped CNN of this loss weighting "
                                                             "(uniform, heuristic, gradient; comma-separated or all)."),
     tracks: str = typer.Option(None, "--tracks", help="Tracks as for evaluate: names, files, split:NAME, all."),
@@ -653,7 +655,7 @@ def telemetry(
 @telemetry_app.command("compare")
 def telemetry_compare(
     a: str = typer.Argument(..., help="A telemetry .npz, or a driver: sonar, pixels[:WEIGHTING], coupled, an agent "
-                                      ".zip or a CNN .safetensors (driven by --agent or the shipped CNNs' agent)."),
+                                      ".zip or a perception .safetensors (driven by --agent or its default agent)."),
     b: str = typer.Argument(..., help="The same, for the driver to set against A."),
     out: Path = typer.Option(..., "--out", help="The PNG to write.", callback=_file_out),
     track: str = typer.Option(None, "--track", help="The track to record drivers on (not needed for two files)."),
@@ -662,14 +664,14 @@ def telemetry_compare(
     max_seconds: float = typer.Option(1200.0, "--max-seconds", min=1.0, help="Episode cap in simulated seconds.",
                                       callback=_finite),
     agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for sonar and pixels (as for evaluate)."),
-    perception: Path = typer.Option(None, "--perception", help="pixels: a CNN checkpoint instead of a shipped one."),
+    perception: Path = typer.Option(None, "--perception", help="pixels: a segmenter or ray CNN checkpoint instead of the shipped segmenter."),
 ) -> None:
     """Overlay two drivers on one track: their lines on the map, speed and pedals against distance,
     and the time B is behind A; sonar against pixels, or two checkpoints."""
     import torch
 
     from racing.agents.policy import SonarAgent
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
+    from racing.coupling.pixel_driver import load_pixel_driver
     from racing.evaluation.rollout import EpisodeCap
     from racing.evaluation.telemetry import compare
 
@@ -677,7 +679,7 @@ def telemetry_compare(
         if spec.endswith(".zip"):
             return spec, SonarAgent.load(spec)
         if spec.endswith(".safetensors"):
-            return spec, PixelDriver.load(agent or PIXEL_PIPELINE_AGENT, spec)
+            return spec, load_pixel_driver(agent, spec)
         name, _, weighting = spec.partition(":")
         if weighting and name != "pixels":
             _fail(f"{spec}: only pixels takes a :WEIGHTING")
@@ -741,13 +743,13 @@ def collect(
 
     from racing.agents.checkpoint import CheckpointError
     from racing.agents.policy import SonarAgent
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
+    from racing.coupling.pixel_driver import RAY_CNN_AGENT
     from racing.perception.collect import CollectConfig
     from racing.perception.checkpoint import PerceptionCheckpointError
     from racing.perception.collect import collect as run_collect
     from racing.perception.dataset import DatasetError
 
-    agent_path = agent or PIXEL_PIPELINE_AGENT
+    agent_path = agent or RAY_CNN_AGENT
     try:
         teacher = SonarAgent.load(agent_path)
     except CheckpointError as err:
@@ -982,13 +984,14 @@ def bench_pixels(
     from racing.agents.checkpoint import CheckpointError
     from racing.bench import pinned_to_one_core
     from racing.coupling.bench import bench_inference, bench_pipeline, peak_rss_mb
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
+    from racing.coupling.oracle_driver import OracleDriver
+    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, RAY_CNN_AGENT, PixelDriver
     from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
 
     before_mb = peak_rss_mb()
     perception = perception or shipped_perception(DEFAULT_WEIGHTING)
     try:
-        driver = PixelDriver.load(agent or PIXEL_PIPELINE_AGENT, perception)
+        driver = PixelDriver.load(agent or RAY_CNN_AGENT, perception)
         resolve_source(track)
         segmenter_model = _bench_segmenter_model(segmenter)
     except (CheckpointError, PerceptionCheckpointError, TrackError) as err:
@@ -1005,24 +1008,33 @@ def bench_pixels(
         typer.echo(f"(peak RSS before loading the models: {before_mb:.0f} MB)")
         _bench_segmenter(segmenter_model, repeats)
         p = bench_pipeline(driver, track, steps)
-        ms = p.per_step_ms
-        typer.echo(f"pixel pipeline on {track}: {p.steps_per_s:.0f} env steps/s ({p.real_time_factor:.1f}x real time), "
-                   f"{p.steps} steps, {p.resets} resets; per step ms: camera {ms['camera']:.2f}, "
-                   f"cnn {ms['cnn']:.2f}, agent {ms['agent']:.2f}, rest {ms['rest']:.2f}")
+        _echo_pipeline("ray-CNN pipeline", track, p)
+        oracle = None
+        if segmenter_model is not None:  # the shipped pixel pipeline's path: the segmenter and the Oracle
+            oracle = bench_pipeline(OracleDriver.load(agent or PIXEL_PIPELINE_AGENT, segmenter_model[1]), track, steps)
+            _echo_pipeline("pixel pipeline (segmenter + Oracle)", track, oracle)
         if json_out is not None:
-            _bench_pixels_json(json_out, agent or PIXEL_PIPELINE_AGENT, perception,
-                               segmenter_model[1] if segmenter_model else None, track, steps, repeats, p, core)
+            _bench_pixels_json(json_out, agent or RAY_CNN_AGENT, perception,
+                               segmenter_model[1] if segmenter_model else None, track, steps, repeats, p, oracle, core)
+
+
+def _echo_pipeline(label: str, track: str, p) -> None:
+    ms = p.per_step_ms
+    typer.echo(f"{label} on {track}: {p.steps_per_s:.0f} env steps/s ({p.real_time_factor:.1f}x real time), "
+               f"{p.steps} steps, {p.resets} resets; per step ms: camera {ms['camera']:.2f}, "
+               f"perception {ms['cnn']:.2f}, agent {ms['agent']:.2f}, rest {ms['rest']:.2f}")
 
 
 def _bench_segmenter_model(path: Path | None):
     """The segmenter bench-pixels times (and its path): ``path``, else the shipped CE one if there."""
     from racing.perception.checkpoint import SHIPPED_DIR
+    from racing.perception.model import fused_for_inference
     from racing.perception.segmentation import load_segmenter
 
     default = SHIPPED_DIR / "segmenter-ce" / "perception.safetensors"
     if path is None and not default.is_file():
         return None
-    return load_segmenter(path or default)[0], path or default
+    return fused_for_inference(load_segmenter(path or default)[0]), path or default  # as it drives
 
 
 def _bench_segmenter(loaded, repeats: int) -> None:
@@ -1074,7 +1086,7 @@ def train_coupled_command(
     from racing.agents.checkpoint import CheckpointError
     from racing.agents.learner import AgentUpdateConfig
     from racing.coupling.coupled import CoupledConfig, train_coupled
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
+    from racing.coupling.pixel_driver import RAY_CNN_AGENT
     from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
     from racing.perception.learner import PerceptionUpdateConfig
 
@@ -1096,7 +1108,7 @@ def train_coupled_command(
     try:
         with _interrupt_note(lambda: f"the best pair so far is in {out}, the last in {out / 'last'}"
                              if (out / "agent.zip").is_file() else "no pair was written"):
-            result = train_coupled(agent or PIXEL_PIPELINE_AGENT, perception or shipped_perception(DEFAULT_WEIGHTING),
+            result = train_coupled(agent or RAY_CNN_AGENT, perception or shipped_perception(DEFAULT_WEIGHTING),
                                    out, config, progress, log=typer.echo)
     except (CheckpointError, PerceptionCheckpointError) as err:
         _fail(str(err))
@@ -1149,7 +1161,7 @@ def evaluate_oracle_command(
     import torch
 
     from racing.agents.policy import SonarAgent
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
+    from racing.coupling.pixel_driver import RAY_CNN_AGENT
     from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
     from racing.perception.dataset import DatasetError
     from racing.coupling.oracle_eval import format_report, oracle_report
@@ -1159,9 +1171,9 @@ def evaluate_oracle_command(
     torch.set_num_threads(threads)
     try:
         tracks = parse_tracks(online_tracks) if online_tracks.strip() else []
-        camera = SonarAgent.load(PIXEL_PIPELINE_AGENT).env_config.camera  # the pixel pipeline's (and the data's)
+        camera = SonarAgent.load(RAY_CNN_AGENT).env_config.camera  # the pixel pipeline's (and the data's)
         report = oracle_report(data, split, config, camera, sonarnet or shipped_perception(DEFAULT_WEIGHTING),
-                               segmenter, tracks, online_steps, PIXEL_PIPELINE_AGENT, seed)
+                               segmenter, tracks, online_steps, RAY_CNN_AGENT, seed)
     except (TrackError, DatasetError, PerceptionCheckpointError) as err:
         _fail(str(err))
     typer.echo(format_report(report))
@@ -1196,7 +1208,7 @@ def plot_oracle_command(
     import numpy as np
 
     from racing.agents.policy import SonarAgent
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
+    from racing.coupling.pixel_driver import RAY_CNN_AGENT
     from racing.perception.checkpoint import PerceptionCheckpointError
     from racing.perception.dataset import DatasetError, load_split
     from racing.perception.ipm import RayCaster
@@ -1214,7 +1226,7 @@ def plot_oracle_command(
     if index is not None and index >= n:
         _fail(f"--index: {index} is past the {n:,} frames of the {split} split")
     k = index if index is not None else int(np.random.default_rng(seed).integers(n))
-    camera = SonarAgent.load(PIXEL_PIPELINE_AGENT).env_config.camera  # the pixel pipeline's (and the data's)
+    camera = SonarAgent.load(RAY_CNN_AGENT).env_config.camera  # the pixel pipeline's (and the data's)
     maps, used = frame_maps(loaded, k, config, model)
     cast = RayCaster(camera, loaded.ray_angles_deg, 200.0, config.rays).cast(maps[used][None])
     measured = ~cast.open[0]
@@ -1227,7 +1239,7 @@ def plot_oracle_command(
 
 
 def _bench_pixels_json(path: Path, agent: Path, perception: Path, segmenter: Path | None, track: str, steps: int,
-                       repeats: int, pixels, core) -> None:
+                       repeats: int, pixels, oracle, core) -> None:
     """bench-pixels --json: every module alone, the Oracle pipelines' env steps/s, and the file."""
     import datetime
     import json as json_module
@@ -1254,8 +1266,7 @@ def _bench_pixels_json(path: Path, agent: Path, perception: Path, segmenter: Pat
     rates = {"pixels": pixels.steps_per_s}
     truth = bench_pipeline(OracleDriver.load(agent, None), track, steps)
     rates["oracle_truth"] = truth.steps_per_s  # the diagnostic: the true segmentation, no segmenter
-    if segmenter is not None:
-        oracle = bench_pipeline(OracleDriver.load(agent, segmenter), track, steps)
+    if oracle is not None:
         rates["oracle"] = oracle.steps_per_s
     else:
         rates["oracle"], rates["oracle_absent"] = None, absent
@@ -1268,9 +1279,12 @@ def _bench_pixels_json(path: Path, agent: Path, perception: Path, segmenter: Pat
               "peak_mb_is": "the peak resident memory of a fresh process that ran only that module (base_mb: "
                             "that process, imports done, before building it)",
               "modules": modules, "pipeline_steps_per_s": rates,
+              "pipelines_are": {"pixels": "the ray CNN (sonarnet) and its agent", "oracle": "the segmenter and the "
+                                "Oracle with the shipped pixel pipeline's agent (the shipped pixel pipeline)",
+                                "oracle_truth": "the Oracle on the true segmentation (no segmenter)"},
               "pipeline_per_step_ms_is": "camera render, cnn (the perception step: the CNN, or the segmenter and "
                                          "the Oracle), agent, rest (physics, sonar, wrappers)",
               "pipeline_per_step_ms": {"pixels": pixels.per_step_ms, "oracle_truth": truth.per_step_ms,
-                                       **({"oracle": oracle.per_step_ms} if segmenter is not None else {})}}
+                                       **({"oracle": oracle.per_step_ms} if oracle is not None else {})}}
     atomic_write_text(path, json_module.dumps(report, indent=1) + "\n")
     typer.echo(f"wrote {path}")

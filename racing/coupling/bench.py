@@ -16,6 +16,7 @@ from gymnasium.wrappers import TimeLimit
 from racing.bench import Timed
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
+from racing.perception.model import fused_for_inference
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,7 @@ def _module_runner(name: str, setup: dict):
     if name == "segmenter":
         from racing.perception.segmentation import load_segmenter
 
-        model, x = load_segmenter(setup["segmenter"])[0], frames()
+        model, x = fused_for_inference(load_segmenter(setup["segmenter"])[0]), frames()  # as it drives
         return lambda b: torch.softmax(model(x[:b]).logits, 1)
     if name == "reduce":
         from racing.perception.oracle import reduce
@@ -141,7 +142,7 @@ def _module_runner(name: str, setup: dict):
     if name == "sonarnet":
         from racing.perception.checkpoint import load_perception
 
-        model, x = load_perception(setup["sonarnet"])[0].eval(), frames()
+        model, x = fused_for_inference(load_perception(setup["sonarnet"])[0]), frames()  # as it drives
         return lambda b: model(x[:b])
     if name == "agent":
         from racing.agents.policy import SonarAgent

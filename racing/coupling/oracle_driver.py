@@ -18,6 +18,7 @@ from gymnasium import spaces
 from racing.agents.policy import SonarAgent
 from racing.envs.wrappers import FrameStack
 from racing.perception.checkpoint import SHIPPED_DIR, PerceptionCheckpointError, load_perception
+from racing.perception.model import fused_for_inference
 from racing.perception.oracle_rays import OracleConfig, OracleRays, score_maps, truth_maps
 
 SHIPPED_SEGMENTER = SHIPPED_DIR / "segmenter-ce" / "perception.safetensors"  # the segmentation issue's CE SegNet
@@ -108,7 +109,7 @@ class OracleDriver:
             raise PerceptionCheckpointError(f"{SHIPPED_SEGMENTER}: no segmenter has shipped yet; give one with "
                                             "--segmenter, or drive oracle-truth (the true segmentation, a diagnostic)")
         agent = SonarAgent.load(agent_path)
-        segmenter = load_segmenter(segmenter_path)[0] if segmenter_path is not None else None
+        segmenter = fused_for_inference(load_segmenter(segmenter_path)[0]) if segmenter_path is not None else None
         head = None
         if config.out_of_view == "head":
             if head_path is None:

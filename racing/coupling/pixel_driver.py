@@ -1,4 +1,13 @@
-"""The pixel pipeline as a driver: the sonar agent, fed the CNN's rays through :class:`PerceivedSonar`."""
+"""Pixel drivers: a sonar agent fed rays perceived from the camera.
+
+Two perception paths give the rays. A ray CNN (SonarNet) regresses them from the frames
+(:class:`PixelDriver`, through :class:`PerceivedSonar`); a segmenter (SegNet) segments the frames
+and the Oracle measures the rays on its drivability map
+(:class:`~racing.coupling.oracle_driver.OracleDriver`). :func:`load_pixel_driver` picks the path
+from the checkpoint. The shipped pixel pipeline is the shipped sonar agent on the Oracle's rays
+from the shipped CE segmenter: chosen on the `val` circuits, where it laps 8 of 9 and the ray
+CNNs' pipeline 1 (``models/pixel-pipeline``).
+"""
 
 from __future__ import annotations
 
@@ -6,14 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from racing.agents.policy import SonarAgent
-from racing.perception.checkpoint import PerceptionCheckpointError, load_perception
-from racing.perception.model import SonarNet
+from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.coupling.oracle_driver import SHIPPED_SEGMENTER, OracleDriver
+from racing.perception.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
+from racing.perception.model import SonarNet, fused_for_inference
 from racing.perception.wrapper import PerceivedSonar
 from racing.sim.sensors import ray_angles
 
-# The sonar agent the shipped CNNs predict rays for (its uniform 10° rays): the pixel pipeline's default
-PIXEL_PIPELINE_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent-uniform" / "agent.zip"
+# The sonar agent the shipped ray CNNs predict rays for (its uniform 10° rays): their default agent
+RAY_CNN_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent-uniform" / "agent.zip"
+PIXEL_PIPELINE_AGENT = SHIPPED_AGENT  # the shipped pixel pipeline: the shipped sonar agent ...
+PIXEL_PIPELINE_PERCEPTION = SHIPPED_SEGMENTER  # ... on the Oracle's rays from the shipped CE segmenter
 
 
 class PixelDriver:
@@ -38,7 +50,7 @@ class PixelDriver:
         if angles is not None and (len(angles) != len(env_angles) or not np.allclose(angles, env_angles)):
             raise PerceptionCheckpointError(f"{perception_path}: trained for ray angles {angles}; the agent "
                                             f"{agent_path} reads {list(env_angles)}")
-        return cls(agent, model)
+        return cls(agent, fused_for_inference(model))
 
     def wrap_env(self, env):
         return PerceivedSonar(env, self.model)
@@ -48,3 +60,24 @@ class PixelDriver:
 
     def act(self, observation: np.ndarray, info: dict) -> np.ndarray:
         return self.agent.act(observation, info)
+
+
+def is_segmenter_checkpoint(perception_path: str | Path) -> bool:
+    from racing.perception.segmentation import is_segmenter
+
+    return is_segmenter(read_perception_metadata(perception_path))
+
+
+def default_agent(perception_path: str | Path) -> Path:
+    """The agent a perception checkpoint drives by default: the shipped sonar agent on a
+    segmenter's measured rays, the agent the ray CNNs were trained for on a CNN's."""
+    return PIXEL_PIPELINE_AGENT if is_segmenter_checkpoint(perception_path) else RAY_CNN_AGENT
+
+
+def load_pixel_driver(agent_path: str | Path | None, perception_path: str | Path):
+    """The pixel driver of a perception checkpoint: a segmenter drives through the Oracle, a ray
+    CNN through its predicted rays; ``agent_path=None``: :func:`default_agent`."""
+    agent_path = agent_path or default_agent(perception_path)
+    if is_segmenter_checkpoint(perception_path):
+        return OracleDriver.load(agent_path, perception_path)
+    return PixelDriver.load(agent_path, perception_path)

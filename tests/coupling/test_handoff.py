@@ -10,7 +10,7 @@ import torch
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.coupling.coupled import CoupledConfig, coupled_step
 from racing.coupling.messages import PredictedRays, RaysGradient
-from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
+from racing.coupling.pixel_driver import RAY_CNN_AGENT
 from racing.perception.learner import PerceptionLearner, PerceptionUpdateConfig
 from racing.perception.model import SonarNet, SonarNetConfig
 
@@ -46,7 +46,7 @@ def _sides(differentiable_exploration: bool = False):
             torch.nn.init.uniform_(module.bias, -0.5, 0.5)
             module.running_var.uniform_(0.5, 2.0)
     perception = PerceptionLearner(model, PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=float("inf")))
-    agent = AgentLearner(PIXEL_PIPELINE_AGENT, AgentUpdateConfig(learning_rate=0.0))
+    agent = AgentLearner(RAY_CNN_AGENT, AgentUpdateConfig(learning_rate=0.0))
     agent.policy.action_dist.learn_features = differentiable_exploration
     return agent, perception
 

@@ -6,7 +6,7 @@ from gymnasium.wrappers import TimeLimit
 
 from racing.agents.policy import SonarAgent
 from racing.coupling.oracle_driver import TRUTH_CONFIG, OracleDriver, OracleSonar
-from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
+from racing.coupling.pixel_driver import RAY_CNN_AGENT
 from racing.envs.track_env import TrackEnv
 from racing.perception.checkpoint import PerceptionCheckpointError
 from racing.perception.oracle_rays import OracleConfig
@@ -14,7 +14,7 @@ from racing.perception.oracle_rays import OracleConfig
 
 @pytest.fixture(scope="module")
 def agent():
-    return SonarAgent.load(PIXEL_PIPELINE_AGENT)
+    return SonarAgent.load(RAY_CNN_AGENT)
 
 
 def drive(agent, config: OracleConfig, steps: int, track: str = "meadow"):
@@ -44,7 +44,7 @@ def test_oracle_truth_rays_follow_the_true_sonar(agent):
 
 def test_the_head_needs_a_ray_cnn():
     with pytest.raises(PerceptionCheckpointError, match="ray CNN"):
-        OracleDriver.load(PIXEL_PIPELINE_AGENT, None, OracleConfig(out_of_view="head"))
+        OracleDriver.load(RAY_CNN_AGENT, None, OracleConfig(out_of_view="head"))
 
 
 def test_the_wrapper_needs_camera_and_sonar(agent):

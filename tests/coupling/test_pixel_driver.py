@@ -1,4 +1,4 @@
-"""The shipped CNN and the pixel pipeline it feeds: error bound on fresh test frames, distance on dev."""
+"""The shipped pixel pipeline laps; the shipped ray CNN: error bound on fresh test frames, distance on dev."""
 
 from functools import partial
 
@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from racing.agents.policy import SHIPPED_AGENT, SonarAgent
-from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
+from racing.coupling.oracle_driver import OracleDriver
+from racing.coupling.pixel_driver import (PIXEL_PIPELINE_PERCEPTION, RAY_CNN_AGENT, PixelDriver,
+                                          load_pixel_driver)
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.perception.checkpoint import PerceptionCheckpointError, load_perception, shipped_perception
 from racing.perception.collect import CollectConfig, collect
@@ -16,10 +18,25 @@ from racing.perception.train import predict
 TEST_ERROR_BOUND_M = 4.0  # mean |error| over rays on these test frames; the shipped CNN measures 2.34 m
 
 
+@pytest.mark.parametrize("track", ["meadow", "norisring"])  # the dev track, and the hardest test track's hairpins
+def test_shipped_pixel_pipeline_laps(track):
+    driver = load_pixel_driver(None, PIXEL_PIPELINE_PERCEPTION)  # the shipped agent on the Oracle's rays
+    assert isinstance(driver, OracleDriver) and driver.agent.metadata["env"]["observation"] == "sonar"
+    result, = evaluate(lambda: driver, [track], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
+                       progress=False)
+    assert result.end == "lap_limit" and result.laps == 1, result
+
+
+def test_a_ray_cnn_checkpoint_drives_through_its_own_rays_with_its_own_agent():
+    driver = load_pixel_driver(None, shipped_perception())
+    assert isinstance(driver, PixelDriver)
+    assert driver.env_config.ray_angles == SonarAgent.load(RAY_CNN_AGENT).env_config.ray_angles  # the uniform fan
+
+
 def test_shipped_cnn_test_error_is_under_the_bound(tmp_path):
     config = CollectConfig(train_frames=0, dev_frames=0, test_frames=240, shard_rows=240, seed=2026,
                            test_tracks=("harbour", "switchback", "spa"), max_episode_steps=240)
-    collect(partial(SonarAgent.load, PIXEL_PIPELINE_AGENT), config, tmp_path, {"path": "shipped"}, workers=1,
+    collect(partial(SonarAgent.load, RAY_CNN_AGENT), config, tmp_path, {"path": "shipped"}, workers=1,
             progress=False)
     test = load_split(tmp_path, "test")
     model, metadata = load_perception(shipped_perception())
@@ -29,7 +46,7 @@ def test_shipped_cnn_test_error_is_under_the_bound(tmp_path):
 
 
 def test_pixel_pipeline_drives_a_lap_of_the_dev_track():
-    driver = PixelDriver.load(PIXEL_PIPELINE_AGENT, shipped_perception())
+    driver = PixelDriver.load(RAY_CNN_AGENT, shipped_perception())
     result, = evaluate(lambda: driver, ["meadow"], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
                        progress=False)
     assert result.distance_m >= 3000.0, result

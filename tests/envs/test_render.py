@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from racing.agents.policy import SHIPPED_AGENT, SonarAgent
-from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
+from racing.coupling.pixel_driver import RAY_CNN_AGENT, PixelDriver
 from racing.evaluation.rollout import EpisodeCap, make_eval_env
 from racing.perception.checkpoint import shipped_perception
 
@@ -43,7 +43,7 @@ def _drive(driver, render_mode: str | None, steps: int) -> list[dict]:
 
 
 @pytest.mark.parametrize("make_driver, steps", [
-    (lambda: PixelDriver.load(PIXEL_PIPELINE_AGENT, shipped_perception()), 40),
+    (lambda: PixelDriver.load(RAY_CNN_AGENT, shipped_perception()), 40),
     (lambda: SonarAgent.load(SHIPPED_AGENT), 40),
 ], ids=["pixels", "sonar"])
 def test_rendering_every_step_changes_nothing_the_driver_senses(make_driver, steps, one_torch_thread):

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 import racing.evaluation.telemetry as telemetry_module
 from racing.cli import app
-from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
+from racing.coupling.pixel_driver import RAY_CNN_AGENT, PixelDriver
 from racing.envs.scripted import CentreLineDriver, centre_line_action
 from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
@@ -120,7 +120,7 @@ def test_a_pixel_driver_keeps_the_cnns_rays_and_its_last_frames(tmp_path):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        driver = PixelDriver.load(PIXEL_PIPELINE_AGENT, shipped_perception())
+        driver = PixelDriver.load(RAY_CNN_AGENT, shipped_perception())
         telemetry, _ = record(driver, "pixels", "spa", 4471, EpisodeCap(max_laps=1, max_sim_time_s=3.0))
         # 3 s at 20 Hz: 61 rows, the last 2 s (41 rows) of frames
         assert telemetry.rows == 61 and len(telemetry.end_frames) == 41

@@ -4,7 +4,7 @@ import cv2
 import pytest
 import torch
 
-from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PixelDriver
+from racing.coupling.pixel_driver import RAY_CNN_AGENT, PixelDriver
 from racing.envs.scripted import CentreLineDriver
 from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
@@ -34,7 +34,7 @@ def _frames(path) -> int:
 def test_the_pixel_drivers_video_is_the_evaluated_episode(tmp_path, one_torch_thread):
     # the pixel agent was trained from anywhere on the lap at up to 50 m/s; evaluation starts it
     # at rest near the start line, and so must the video (issue 37: it drove another episode)
-    driver = PixelDriver.load(PIXEL_PIPELINE_AGENT, shipped_perception())
+    driver = PixelDriver.load(RAY_CNN_AGENT, shipped_perception())
     cap = EpisodeCap(max_laps=1, max_sim_time_s=2.0)
     table, = evaluate(lambda: driver, ["spa"], episodes=1, seed=4471, cap=cap, workers=1, progress=False)
     video = record_video(driver, "spa", 4471, tmp_path / "spa.mp4", cap)

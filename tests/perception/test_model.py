@@ -1,5 +1,7 @@
 import numpy as np
+import pytest
 import torch
+from torch import nn
 
 from racing.perception.model import SonarNet, SonarNetConfig, count_parameters
 
@@ -32,3 +34,28 @@ def test_leaky_relu_everywhere():
     model = SonarNet()
     activations = {type(m).__name__ for m in model.modules() if "ReLU" in type(m).__name__}
     assert activations == {"LeakyReLU"}
+
+
+@pytest.mark.parametrize("architecture", ["sonarnet", "segnet"])
+def test_batch_norm_folds_into_the_convolutions_without_changing_the_outputs(architecture):
+    from racing.perception.model import fused_for_inference
+    from racing.perception.segmentation import SegNet
+
+    torch.manual_seed(0)
+    model = SonarNet() if architecture == "sonarnet" else SegNet()
+    frames = torch.randint(0, 256, (8, 3, 64, 64), dtype=torch.uint8)
+    model.train()
+    for _ in range(3):  # running statistics away from their initial 0 and 1
+        model(frames)
+    for norm in (m for m in model.modules() if isinstance(m, nn.BatchNorm2d)):
+        nn.init.uniform_(norm.weight, 0.5, 1.5)
+        nn.init.uniform_(norm.bias, -0.2, 0.2)
+    model.eval()
+    fused = fused_for_inference(model)
+    assert not any(isinstance(m, nn.BatchNorm2d) for m in fused.modules())
+    assert any(isinstance(m, nn.BatchNorm2d) for m in model.modules())  # the model itself is left as it was
+    with torch.no_grad():
+        before, after = model(frames), fused(frames)
+    if architecture == "segnet":
+        before, after = before.logits, after.logits
+    torch.testing.assert_close(after, before, rtol=1e-3, atol=1e-3)  # float rounding; a wrong fold is off by O(0.1)

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from racing.agents.policy import SonarAgent
 from racing.cli import app
 from racing.coupling.bench import module_bench, module_setup
-from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT
+from racing.coupling.pixel_driver import RAY_CNN_AGENT
 from racing.perception.checkpoint import shipped_perception
 from racing.perception.collect import CollectConfig, collect
 
@@ -22,7 +22,7 @@ def uniform_dataset(tmp_path_factory):
     directory = tmp_path_factory.mktemp("uniform")
     config = CollectConfig(train_frames=0, dev_frames=0, test_frames=48, shard_rows=48, test_tracks=("harbour",),
                            max_episode_steps=150)
-    collect(partial(SonarAgent.load, PIXEL_PIPELINE_AGENT), config, directory, {"path": "pixel agent"}, workers=1,
+    collect(partial(SonarAgent.load, RAY_CNN_AGENT), config, directory, {"path": "pixel agent"}, workers=1,
             progress=False)
     return directory
 
@@ -78,7 +78,7 @@ def test_evaluate_names_a_missing_segmenter():
 
 
 def test_module_bench_reports_time_and_memory_of_a_fresh_process():
-    setup = module_setup(PIXEL_PIPELINE_AGENT, None, shipped_perception(), "meadow")
+    setup = module_setup(RAY_CNN_AGENT, None, shipped_perception(), "meadow")
     result = module_bench("rays", setup, repeats=3)
     assert set(result) == {"ms_batch1", "ms_batch64", "peak_mb", "base_mb"}
     assert result["peak_mb"] >= result["base_mb"] > 50  # a Python process with torch imported
