@@ -20,4 +20,4 @@ racing evaluate --driver sonar,pixels --tracks meadow,split:val --episodes 1 --m
 racing evaluate --driver sonar,pixels --tracks split:dev,split:test --episodes 2 --max-laps 1 --seed 0 \
     --json "$out/eval.json" --plot "$out/eval.png"
 racing telemetry --driver sonar,pixels --tracks meadow --seed 1 --out "$out/telemetry"
-racing bench-pixels --json "$out/bench.json"
+# its speed, module by module: pipelines/oracle.sh (racing bench-pixels --json models/oracle/bench.json)
