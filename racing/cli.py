@@ -817,7 +817,7 @@ def train_perception_command(
     ground_matrix: Path = typer.Option(None, "--ground-matrix", help="wasserstein: the ground matrix D (.toml or "
                                        ".json); wasserstein-learned: the hand-set D to draw the learned one beside."),
     max_train_frames: int = typer.Option(0, "--max-train-frames", min=0,
-                                         help="segmentation/joint: a seeded random subset of the train split (0: all)."),
+                                         help="A seeded random subset of the train split (0: all)."),
     rounds: int = typer.Option(4, "--rounds", min=1, help="wasserstein-learned: rounds of D update, actor-critic "
                                "and --epochs segmenter epochs."),
     rl_steps: int = typer.Option(2000, "--rl-steps", min=0, help="wasserstein-learned: actor-critic env steps a round."),
@@ -831,11 +831,12 @@ def train_perception_command(
     if task != "rays":
         return _train_segmenter(data, init, out, task, loss or "ce", ground_matrix, weighting, epochs, batch_size,
                                 learning_rate, seed, threads, progress, max_train_frames, rounds, rl_steps)
-    if loss is not None or ground_matrix is not None or max_train_frames:
-        _fail("--loss, --ground-matrix and --max-train-frames are for --task segmentation or joint")
+    if loss is not None or ground_matrix is not None:
+        _fail("--loss and --ground-matrix are for --task segmentation or joint")
     try:
         config = PerceptionTrainConfig(weighting=weighting, epochs=epochs, batch_size=batch_size,
-                                       learning_rate=learning_rate, seed=seed, torch_threads=threads)
+                                       learning_rate=learning_rate, seed=seed, torch_threads=threads,
+                                       max_train_frames=max_train_frames)
     except ValueError as err:
         _fail(f"--weighting/--lr/--epochs: {err}")
     out = _dir_out(out or Path(f"runs/perception-{weighting}"))

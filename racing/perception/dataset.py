@@ -230,3 +230,15 @@ def load_splits(directories: Sequence[str | Path], split: str) -> PerceptionData
               for f in dataclasses.fields(PerceptionData) if f.name not in ("split", "ray_angles_deg", "episode")}
     episodes = np.concatenate([p.episode + offset for p, offset in zip(parts, offsets)])
     return PerceptionData(split=split, ray_angles_deg=parts[0].ray_angles_deg, episode=episodes, **joined)
+
+
+def random_subset(data: PerceptionData, n: int, seed: int) -> PerceptionData:
+    """A seeded random ``n`` of ``data``'s frames, in their order (all of them for ``n`` 0 or at least
+    their number): a training budget in frames, the same frames for every model of one seed."""
+    if not n or n >= len(data):
+        return data
+    rows = np.sort(np.random.default_rng(seed).choice(len(data), n, replace=False))
+    return PerceptionData(split=data.split, ray_angles_deg=data.ray_angles_deg,
+                          **{name: getattr(data, name)[rows] for name in
+                             ("frames", "segmentation", "sonar", "speed", "pose", "action", "teacher_action",
+                              "action_grad", "episode", "track")})

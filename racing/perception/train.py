@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from racing.perception.checkpoint import load_perception, save_perception
-from racing.perception.dataset import DatasetError, PerceptionData, load_splits, read_manifest
+from racing.perception.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
 from racing.perception.model import SonarNet, SonarNetConfig, count_parameters
 from racing.perception.plots import plot_loss_curves, plot_ray_errors, plot_sample
 from racing.perception.weighting import WEIGHTINGS, STEER, mean_steer_sensitivity, sample_weights
@@ -37,6 +37,7 @@ class PerceptionTrainConfig:
     weight_decay: float = 1e-4
     gradient_floor: float = 0.1  # the gradient weighting's floor f
     mirror: bool = True  # random left–right mirroring (needs symmetric ray angles)
+    max_train_frames: int = 0  # 0: every train frame; else a seeded random subset of this many
     seed: int = 0
     torch_threads: int = 2
     eval_batch_size: int = 256
@@ -46,8 +47,8 @@ class PerceptionTrainConfig:
     def __post_init__(self) -> None:
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {', '.join(WEIGHTINGS)}, not {self.weighting!r}")
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError("epochs and batch_size must be at least 1")
+        if self.epochs < 1 or self.batch_size < 1 or self.max_train_frames < 0:
+            raise ValueError("epochs and batch_size must be at least 1, max_train_frames at least 0")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"learning_rate must be a finite number > 0, not {self.learning_rate}")
         for name in ("weight_decay", "gradient_floor"):
@@ -122,6 +123,7 @@ def train_perception(data_dir: str | Path | Sequence[str | Path], out_dir: str |
     # data and weights
     manifests = [read_manifest(d) for d in data_dirs]
     train, dev = load_splits(data_dirs, "train"), load_splits(data_dirs, "dev")
+    train = random_subset(train, config.max_train_frames, config.seed)  # the same frames a segmenter of this seed sees
     has_test = any(s["split"] == "test" for manifest in manifests for s in manifest["shards"])
     test = load_splits(data_dirs, "test") if has_test else None
     angles = train.ray_angles_deg

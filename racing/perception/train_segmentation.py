@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from racing.perception.checkpoint import save_perception
-from racing.perception.dataset import DatasetError, PerceptionData, load_splits, read_manifest
+from racing.perception.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
 from racing.perception.metrics import confusion_matrix, segmentation_scores
 from racing.perception.model import count_parameters
 from racing.perception.segmentation import (ARCHITECTURE, CLASSES, SegNet, SegNetConfig, load_segmenter,
@@ -114,13 +114,6 @@ class SegmenterResult:
     test: dict | None
     wall_time_s: float
     ground: GroundMatrix | None
-
-
-def subset(data: PerceptionData, rows: np.ndarray) -> PerceptionData:
-    return PerceptionData(split=data.split, ray_angles_deg=data.ray_angles_deg,
-                          **{name: getattr(data, name)[rows] for name in
-                             ("frames", "segmentation", "sonar", "speed", "pose", "action", "teacher_action",
-                              "action_grad", "episode", "track")})
 
 
 class SegmentationLoss:
@@ -230,9 +223,7 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
     manifests = [read_manifest(d) for d in data_dirs]
     train, dev = load_splits(data_dirs, "train"), load_splits(data_dirs, "dev")
     full_train = len(train)
-    if config.max_train_frames and config.max_train_frames < len(train):
-        rows = np.sort(np.random.default_rng(config.seed).choice(len(train), config.max_train_frames, replace=False))
-        train = subset(train, rows)
+    train = random_subset(train, config.max_train_frames, config.seed)
     has_test = any(s["split"] == "test" for manifest in manifests for s in manifest["shards"])
     test = load_splits(data_dirs, "test") if has_test else None
     angles = train.ray_angles_deg

@@ -6,7 +6,7 @@ import pytest
 from dataclasses import replace
 
 from racing.perception.collect import CollectConfig
-from racing.perception.dataset import DatasetError, load_split, read_manifest, write_manifest, write_shard
+from racing.perception.dataset import DatasetError, load_split, random_subset, read_manifest, write_manifest, write_shard
 from tests.perception.conftest import TINY, collect_tiny
 
 
@@ -113,3 +113,14 @@ def test_non_finite_shard_values_are_named(tiny_dataset, tmp_path, key, value, m
     write_manifest(directory, manifest)
     with pytest.raises(DatasetError, match=message):
         load_split(directory, "dev")
+
+
+def test_a_random_subset_is_seeded_in_order_and_all_rows_by_default(tiny_dataset):
+    train = load_split(tiny_dataset, "train")
+    n = len(train) // 2
+    a, b = random_subset(train, n, seed=3), random_subset(train, n, seed=3)
+    assert len(a) == n and np.array_equal(a.frames, b.frames) and np.array_equal(a.sonar, b.sonar)
+    rows = [int(np.flatnonzero((train.sonar == row).all(1))[0]) for row in a.sonar]
+    assert rows == sorted(rows)  # the rows keep their order: episodes stay contiguous
+    assert not np.array_equal(random_subset(train, n, seed=4).sonar, a.sonar)
+    assert random_subset(train, 0, seed=3) is train and random_subset(train, len(train), seed=3) is train

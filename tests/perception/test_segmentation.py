@@ -172,7 +172,7 @@ def test_evaluate_perception_cli_writes_exactly_the_documented_keys(ce, tiny_dat
     (["--task", "segmentation", "--loss", "wasserstein"], "error: --loss wasserstein: give the ground matrix D"),
     (["--task", "segmentation", "--loss", "hinge"], "loss must be one of ce, wasserstein, wasserstein-learned"),
     (["--task", "pixels"], "task must be one of segmentation, joint"),
-    (["--loss", "ce"], "error: --loss, --ground-matrix and --max-train-frames are for --task segmentation or joint"),
+    (["--loss", "ce"], "error: --loss and --ground-matrix are for --task segmentation or joint"),
     (["--task", "segmentation", "--ground-matrix", "{good}"], "error: --ground-matrix: the ce loss has no ground"),
 ])
 def test_bad_segmenter_options_fail_in_one_line(tmp_path, args, message):
