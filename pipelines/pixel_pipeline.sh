@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Recipe of models/pixel-pipeline, the shipped pixel pipeline (`racing evaluate --driver pixels`):
-# the shipped sonar agent (models/sonar-agent) driving on rays that the Oracle measures on the
-# drivability map of the shipped CE segmenter (models/segmenter-ce). It has no weights of its own;
-# this recipe makes its two parts if they are missing, chooses it, and evaluates it.
+# its agent (models/pixel-pipeline/agent.zip: models/sonar-agent fine-tuned 300k steps on the rays
+# the Oracle measures on the camera's true segmentation) driving on the rays the Oracle measures
+# on the map of the shipped CE segmenter (models/segmenter-ce). It makes the parts it needs if
+# they are missing, trains the agent, chooses it on the dev track and the val circuits (never a
+# test track), and evaluates it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=models/pixel-pipeline
@@ -10,12 +12,20 @@ mkdir -p "$out"
 [ -f models/sonar-agent/agent.zip ] || pipelines/sonar_agent.sh
 [ -f models/segmenter-ce/perception.safetensors ] || pipelines/segmenter_ce.sh
 
-# The choice, on the dev track and the 9 val circuits (never a test track): the ray-CNN pipeline
-# (the uniform-ray agent on models/perception-gradient) against this one, and the true sonar.
-racing evaluate --driver pixels --weighting gradient --tracks meadow,split:val --episodes 1 --max-laps 1 --seed 0 \
-    --json "$out/choice_ray_cnn.json"
-racing evaluate --driver sonar,pixels --tracks meadow,split:val --episodes 1 --max-laps 1 --seed 0 \
-    --json "$out/choice.json"
+# The agent: 300k steps more of models/sonar-agent on the Oracle's rays (22.7 min on 2 shared cores).
+racing train-agent --config pipelines/sonar_agent_oracle.toml --rays oracle --resume models/sonar-agent/agent.zip \
+    --out runs/sonar-agent-oracle
+
+# The choice, on Meadow and the 9 val circuits, one episode, one lap, seed 0: the ray-CNN pipeline,
+# the shipped agent on the Oracle's rays (beside it on true sonar), and the fine-tune's checkpoints.
+choose="--tracks meadow,split:val --episodes 1 --max-laps 1 --seed 0"
+racing evaluate --driver pixels --weighting gradient $choose --json "$out/choice_ray_cnn.json"
+racing evaluate --driver sonar,pixels --agent models/sonar-agent/agent.zip $choose --json "$out/choice_shipped_agent.json"
+racing evaluate --driver pixels --agent runs/sonar-agent-oracle/evaluated/step-002000000.zip $choose \
+    --json "$out/choice_oracle_step_2000000.json"
+racing evaluate --driver pixels --agent runs/sonar-agent-oracle/last.zip $choose --json "$out/choice_oracle_last.json"
+cp runs/sonar-agent-oracle/last.zip "$out/agent.zip"  # the choice: the only one to lap all 9
+
 # The report: dev and test, beside the shipped sonar agent on the same seeds.
 racing evaluate --driver sonar,pixels --tracks split:dev,split:test --episodes 2 --max-laps 1 --seed 0 \
     --json "$out/eval.json" --plot "$out/eval.png"

@@ -329,6 +329,9 @@ def train_agent_command(
     procedural: bool = typer.Option(None, "--procedural/--no-procedural",
                                     help="Also train on procedurally generated tracks (overrides the config)."),
     resume: Path = typer.Option(None, "--resume", help="Continue from this checkpoint up to the total steps."),
+    rays: str = typer.Option("true", "--rays", help="What the training envs' rays are: true (the sonar) or oracle "
+                             "(measured by the Oracle on the camera's true segmentation, as the pixel pipeline "
+                             "measures them; renders every step)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Train a sonar agent (stable-baselines3 PPO or A2C) on the train tracks, headless."""
@@ -337,6 +340,10 @@ def train_agent_command(
     from racing.agents.checkpoint import CheckpointError, read_metadata
     from racing.agents.config import AgentConfig, ConfigError
     from racing.agents.train import TrainingDiverged, train_agent
+    from racing.coupling.oracle_training import train_on_oracle_rays
+
+    if rays not in ("true", "oracle"):
+        _fail(f"--rays: {rays!r} is not true or oracle")
 
     overrides = {k: v for k, v in dict(algorithm=algo, total_steps=steps, seed=seed, procedural=procedural).items()
                  if v is not None}
@@ -350,7 +357,8 @@ def train_agent_command(
         base = AgentConfig.from_toml(config) if config is not None else AgentConfig()
         agent_config = dataclasses.replace(base, **overrides)
         with _interrupt_note(kept):
-            result = train_agent(agent_config, out, resume=resume, progress=progress)
+            train = train_agent if rays == "true" else train_on_oracle_rays
+            result = train(agent_config, out, resume=resume, progress=progress)
     except (ConfigError, CheckpointError, TrackError, TrainingDiverged) as err:
         _fail(str(err))
     best = "" if result.best_eval_mean_m is None else f"; best eval-track mean {result.best_eval_mean_m:.0f} m in {result.best_path}"

@@ -10,9 +10,11 @@ also every evaluated policy as ``evaluated/step-N.zip``).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
+
+import gymnasium as gym
 
 import numpy as np
 import torch
@@ -34,6 +36,7 @@ from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.tracks.catalog import resolve_source
 
 ALGORITHM_CLASSES = {"ppo": PPO, "a2c": A2C}
+TrainEnvFactory = Callable[[list[str], AgentConfig], gym.Env]
 POLICY_FIELDS = ("algorithm", "hidden_sizes", "use_sde", "ray_features", "mirror_symmetric")
 """What a resumed run must share with its checkpoint besides the env's driving fields: the policy's layout."""
 
@@ -73,14 +76,15 @@ def track_sources_per_env(config: AgentConfig) -> list[list[str]]:
     return [config.procedural_pool()] * n_procedural + [list(config.train_tracks)] * (config.n_envs - n_procedural)
 
 
-def _make_train_env(tracks: list[str], config: AgentConfig) -> Monitor:
-    return Monitor(racing.make_env(track=tracks, observation="sonar", config=config.env,
-                                   max_episode_steps=config.episode_steps))
+def sonar_train_env(tracks: list[str], config: AgentConfig):
+    """A training env that senses the true sonar: the default of :func:`train_agent`'s ``make_env``."""
+    return racing.make_env(track=tracks, observation="sonar", config=config.env, max_episode_steps=config.episode_steps)
 
 
-def make_train_vec_env(config: AgentConfig):
+def make_train_vec_env(config: AgentConfig, make_env: TrainEnvFactory = sonar_train_env):
     """The training envs; with ``normalize_reward`` the rewards (never the observations) are scaled."""
-    vec_env = DummyVecEnv([partial(_make_train_env, tracks, config) for tracks in track_sources_per_env(config)])
+    vec_env = DummyVecEnv([lambda tracks=tracks: Monitor(make_env(tracks, config))
+                           for tracks in track_sources_per_env(config)])
     vec_env.seed(config.seed)
     if config.normalize_reward:
         vec_env = VecNormalize(vec_env, norm_obs=False, norm_reward=True, gamma=config.gamma)
@@ -239,15 +243,19 @@ def resumed_model(config: AgentConfig, vec_env, resume: Path, metadata: dict):
 
 
 def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | None = None,
-                progress: bool = True) -> TrainingResult:
-    """Train (or resume) an agent per ``config``; checkpoints and logs go to ``out_dir``."""
+                progress: bool = True, make_env: TrainEnvFactory = sonar_train_env) -> TrainingResult:
+    """Train (or resume) an agent per ``config``; checkpoints and logs go to ``out_dir``.
+
+    ``make_env(tracks, config)`` builds each training env: one whose observation is the sonar
+    vector (``config.env``'s rays and speeds), measured as the caller likes (the coupling layer
+    trains on rays measured from pixels this way). Evaluation always drives the true sonar."""
     out_dir = Path(out_dir)
     check_train_tracks(config)
     metadata = None if resume is None else check_resume(config, Path(resume))
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.torch_threads)
     started = time.perf_counter()
-    vec_env = make_train_vec_env(config)
+    vec_env = make_train_vec_env(config, make_env)
     best_mean, best_time = None, None
     if resume is not None:
         model = resumed_model(config, vec_env, Path(resume), metadata)

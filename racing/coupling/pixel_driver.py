@@ -4,9 +4,10 @@ Two perception paths give the rays. A ray CNN (SonarNet) regresses them from the
 (:class:`PixelDriver`, through :class:`PerceivedSonar`); a segmenter (SegNet) segments the frames
 and the Oracle measures the rays on its drivability map
 (:class:`~racing.coupling.oracle_driver.OracleDriver`). :func:`load_pixel_driver` picks the path
-from the checkpoint. The shipped pixel pipeline is the shipped sonar agent on the Oracle's rays
-from the shipped CE segmenter: chosen on the `val` circuits, where it laps 8 of 9 and the ray
-CNNs' pipeline 1 (``models/pixel-pipeline``).
+from the checkpoint. The shipped pixel pipeline is the shipped sonar agent fine-tuned on the
+Oracle's rays (``racing train-agent --rays oracle``), driving on the Oracle's rays from the shipped
+CE segmenter: chosen on the `val` circuits, where it laps 9 of 9, the shipped agent on the same
+rays 8 and the ray CNNs' pipeline 1 (``models/pixel-pipeline``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.agents.policy import SonarAgent
 from racing.coupling.oracle_driver import SHIPPED_SEGMENTER, OracleDriver
 from racing.perception.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
 from racing.perception.model import SonarNet, fused_for_inference
@@ -24,7 +25,8 @@ from racing.sim.sensors import ray_angles
 
 # The sonar agent the shipped ray CNNs predict rays for (its uniform 10° rays): their default agent
 RAY_CNN_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent-uniform" / "agent.zip"
-PIXEL_PIPELINE_AGENT = SHIPPED_AGENT  # the shipped pixel pipeline: the shipped sonar agent ...
+# the shipped pixel pipeline: the shipped sonar agent fine-tuned on the Oracle's rays ...
+PIXEL_PIPELINE_AGENT = Path(__file__).resolve().parents[2] / "models" / "pixel-pipeline" / "agent.zip"
 PIXEL_PIPELINE_PERCEPTION = SHIPPED_SEGMENTER  # ... on the Oracle's rays from the shipped CE segmenter
 
 
@@ -69,7 +71,7 @@ def is_segmenter_checkpoint(perception_path: str | Path) -> bool:
 
 
 def default_agent(perception_path: str | Path) -> Path:
-    """The agent a perception checkpoint drives by default: the shipped sonar agent on a
+    """The agent a perception checkpoint drives by default: the pixel pipeline's on a
     segmenter's measured rays, the agent the ray CNNs were trained for on a CNN's."""
     return PIXEL_PIPELINE_AGENT if is_segmenter_checkpoint(perception_path) else RAY_CNN_AGENT
 

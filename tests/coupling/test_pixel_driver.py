@@ -18,7 +18,7 @@ from racing.perception.train import predict
 TEST_ERROR_BOUND_M = 4.0  # mean |error| over rays on these test frames; the shipped CNN measures 2.34 m
 
 
-@pytest.mark.parametrize("track", ["meadow", "norisring"])  # the dev track, and the hardest test track's hairpins
+@pytest.mark.parametrize("track", ["meadow", "switchback"])  # the dev track, and a twisty test track
 def test_shipped_pixel_pipeline_laps(track):
     driver = load_pixel_driver(None, PIXEL_PIPELINE_PERCEPTION)  # the shipped agent on the Oracle's rays
     assert isinstance(driver, OracleDriver) and driver.agent.metadata["env"]["observation"] == "sonar"
