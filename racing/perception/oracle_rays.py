@@ -39,8 +39,8 @@ OUT_OF_VIEW = ("memory", "head", "parallel")
 class OracleConfig:
     """The path's settings, chosen on the dev split with models/segmenter-ce: the threshold mode
     at t = 0.5, smoothed by a 5×5 Gaussian of 1 px and cut at 0.5, had the lowest mean ray
-    error over the in-view angles (5.9 m; the weighted mode 6.0, either unsmoothed 6.1-6.2,
-    cuts of 0.4 or 0.6 6.8-7.8) and laps the dev track. (The weighted mode has the higher
+    error over the in-view angles (5.94 m; the other modes and smoothings 5.95-6.01, cuts of 0.4
+    or 0.6 7.15-7.20; models/oracle/choice_dev) and laps the dev track. (The weighted mode has the higher
     drivable-area IoU, 0.991 against 0.986; with an earlier, weaker segmenter it drove off the
     dev track where the threshold mode, which reads an unsure pixel as unsafe, lapped it.)"""
 
