@@ -43,5 +43,5 @@ def test_training_bench_accounts_for_its_time():
     assert result.resets >= SHORT.n_envs  # every env resets once at the start
     assert set(result.breakdown_s) == set(PARTS)
     assert all(result.breakdown_s[k] > 0 for k in ("setup", "reset", "step", "policy", "update"))
-    assert sum(result.breakdown_s.values()) == pytest.approx(result.seconds)
+    assert result.breakdown_s["rest"] >= 0.0  # the timed parts never add up to more than the run
     assert result.steps_per_s == pytest.approx(result.steps / result.seconds)
