@@ -25,6 +25,11 @@ racing evaluate --driver pixels --agent runs/sonar-agent-oracle/evaluated/step-0
     --json "$out/choice_oracle_step_2000000.json"
 racing evaluate --driver pixels --agent runs/sonar-agent-oracle/last.zip $choose --json "$out/choice_oracle_last.json"
 cp runs/sonar-agent-oracle/last.zip "$out/agent.zip"  # the choice: the only one to lap all 9
+# A second seed of the fine-tune, trained after the choice, for the card's word on how much it varies.
+racing train-agent --config pipelines/sonar_agent_oracle.toml --rays oracle --seed 12 --resume models/sonar-agent/agent.zip \
+    --out runs/sonar-agent-oracle-seed12
+racing evaluate --driver pixels --agent runs/sonar-agent-oracle-seed12/last.zip $choose \
+    --json "$out/check_oracle_seed12_last.json"
 
 # The report: dev and test, beside the shipped sonar agent on the same seeds.
 racing evaluate --driver sonar,pixels --tracks split:dev,split:test --episodes 2 --max-laps 1 --seed 0 \
