@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
-
 import numpy as np
 import torch
 from stable_baselines3 import A2C, PPO

@@ -20,6 +20,7 @@ from racing.agents.policy import SonarAgent
 from racing.coupling.oracle_driver import SHIPPED_SEGMENTER, OracleDriver
 from racing.perception.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
 from racing.perception.model import SonarNet, fused_for_inference
+from racing.perception.segmentation import is_segmenter
 from racing.perception.wrapper import PerceivedSonar
 from racing.sim.sensors import ray_angles
 
@@ -64,22 +65,10 @@ class PixelDriver:
         return self.agent.act(observation, info)
 
 
-def is_segmenter_checkpoint(perception_path: str | Path) -> bool:
-    from racing.perception.segmentation import is_segmenter
-
-    return is_segmenter(read_perception_metadata(perception_path))
-
-
-def default_agent(perception_path: str | Path) -> Path:
-    """The agent a perception checkpoint drives by default: the pixel pipeline's on a
-    segmenter's measured rays, the agent the ray CNNs were trained for on a CNN's."""
-    return PIXEL_PIPELINE_AGENT if is_segmenter_checkpoint(perception_path) else RAY_CNN_AGENT
-
-
 def load_pixel_driver(agent_path: str | Path | None, perception_path: str | Path):
     """The pixel driver of a perception checkpoint: a segmenter drives through the Oracle, a ray
-    CNN through its predicted rays; ``agent_path=None``: :func:`default_agent`."""
-    agent_path = agent_path or default_agent(perception_path)
-    if is_segmenter_checkpoint(perception_path):
-        return OracleDriver.load(agent_path, perception_path)
-    return PixelDriver.load(agent_path, perception_path)
+    CNN through its predicted rays. ``agent_path=None``: the pixel pipeline's agent on a
+    segmenter's rays, the agent the ray CNNs were trained for on a CNN's."""
+    if is_segmenter(read_perception_metadata(perception_path)):
+        return OracleDriver.load(agent_path or PIXEL_PIPELINE_AGENT, perception_path)
+    return PixelDriver.load(agent_path or RAY_CNN_AGENT, perception_path)

@@ -238,7 +238,5 @@ def random_subset(data: PerceptionData, n: int, seed: int) -> PerceptionData:
     if not n or n >= len(data):
         return data
     rows = np.sort(np.random.default_rng(seed).choice(len(data), n, replace=False))
-    return PerceptionData(split=data.split, ray_angles_deg=data.ray_angles_deg,
-                          **{name: getattr(data, name)[rows] for name in
-                             ("frames", "segmentation", "sonar", "speed", "pose", "action", "teacher_action",
-                              "action_grad", "episode", "track")})
+    return dataclasses.replace(data, **{f.name: getattr(data, f.name)[rows] for f in dataclasses.fields(PerceptionData)
+                                        if f.name not in ("split", "ray_angles_deg")})
