@@ -411,7 +411,7 @@ def select_agent_command(
     from racing.agents.checkpoint import CheckpointError, copy_checkpoint
     from racing.agents.select import best_checkpoint, score_checkpoints
     from racing.evaluation.rollout import EpisodeCap
-    from racing.tracks.io import atomic_write_text
+    from racing.atomic import atomic_write_text
 
     try:
         sources = parse_tracks(tracks)
@@ -564,7 +564,6 @@ def evaluate(
     import torch
 
     from racing.agents.checkpoint import CheckpointError
-    from racing.agents.policy import SHIPPED_AGENT
     from racing.evaluation.report import format_table, plot_distances, side_by_side, summarise, write_json
     from racing.evaluation.rollout import EpisodeCap
     from racing.evaluation.rollout import evaluate as run_evaluation
@@ -929,7 +928,7 @@ def evaluate_perception_command(
     from racing.perception.dataset import DatasetError
     from racing.perception.evaluate import evaluate_perception
     from racing.perception.segmentation import CLASSES
-    from racing.tracks.io import atomic_write_text
+    from racing.atomic import atomic_write_text
 
     torch.set_num_threads(threads)
     try:
@@ -1174,7 +1173,7 @@ def evaluate_oracle_command(
     from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
     from racing.perception.dataset import DatasetError
     from racing.coupling.oracle_eval import format_report, oracle_report
-    from racing.tracks.io import atomic_write_text
+    from racing.atomic import atomic_write_text
 
     config = _oracle_config(mode, t, cut, smoothing)
     torch.set_num_threads(threads)
@@ -1258,10 +1257,10 @@ def _bench_pixels_json(path: Path, agent: Path, perception: Path, segmenter: Pat
 
     from racing.coupling.bench import MODULES, bench_pipeline, module_bench, module_setup
     from racing.coupling.oracle_driver import OracleDriver
-    from racing.tracks.io import atomic_write_text
+    from racing.atomic import atomic_write_text
 
     setup = module_setup(agent, segmenter, perception, track)
-    modules, absent = {}, f"no segmenter checkpoint has shipped (models/segmenter-ce); give one with --segmenter"
+    modules, absent = {}, "no segmenter checkpoint has shipped (models/segmenter-ce); give one with --segmenter"
     typer.echo(f"{'module':>10} {'ms/frame b1':>12} {'ms/frame b64':>13} {'peak RSS MB':>12} {'base MB':>8}")
     for name in MODULES:
         if name == "segmenter" and segmenter is None:

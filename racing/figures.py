@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from racing.atomic import atomic_path
 
 
 def pyplot():
@@ -17,13 +18,8 @@ def pyplot():
 
 def save_figure(fig, path: str | Path, dpi: int = 120) -> None:
     """Save ``fig`` to ``path`` through a temp file and a rename, then close it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
     try:
-        fig.savefig(tmp, dpi=dpi)
-        tmp.chmod(0o644)
-        tmp.replace(path)
+        with atomic_path(path, suffix=Path(path).suffix) as tmp:  # matplotlib reads the format from the name
+            fig.savefig(tmp, dpi=dpi)
     finally:
         pyplot().close(fig)
-        tmp.unlink(missing_ok=True)

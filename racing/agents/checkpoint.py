@@ -12,8 +12,6 @@ import dataclasses
 import io
 import json
 import math
-import os
-import tempfile
 import warnings
 import zipfile
 from pathlib import Path
@@ -23,6 +21,7 @@ import torch
 from gymnasium import spaces
 
 import racing
+from racing.atomic import atomic_write_bytes
 from racing.agents.config import AgentConfig
 from racing.sim.sensors import ray_angles
 
@@ -66,21 +65,6 @@ def describe(model, config, env, extra: dict | None = None) -> dict:
     }
 
 
-def _write_atomically(path: Path, data: bytes) -> Path:
-    """``data`` to ``path`` through a temp file in the same directory and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.chmod(tmp, 0o644)  # mkstemp makes files private
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def save_checkpoint(model, path: str | Path, metadata: dict) -> Path:
     """Write ``model`` with ``metadata`` to ``path`` atomically; refuse non-finite parameters."""
     path = Path(path)
@@ -90,7 +74,7 @@ def save_checkpoint(model, path: str | Path, metadata: dict) -> Path:
     model.save(buffer)
     with zipfile.ZipFile(buffer, "a") as archive:
         archive.writestr(METADATA_NAME, json.dumps(metadata, indent=2))
-    return _write_atomically(path, buffer.getvalue())
+    return atomic_write_bytes(path, buffer.getvalue())
 
 
 def read_metadata(path: str | Path) -> dict:
@@ -184,7 +168,7 @@ def read_checkpoint(path: str | Path) -> tuple[dict, AgentConfig, spaces.Box, sp
 def copy_checkpoint(source: str | Path, destination: str | Path) -> Path:
     """Copy a checkpoint (checked first) to ``destination`` atomically: temp file, then rename."""
     read_metadata(source)
-    return _write_atomically(Path(destination), Path(source).read_bytes())
+    return atomic_write_bytes(Path(destination), Path(source).read_bytes())
 
 
 def _read_tensors(path: Path, name: str) -> dict:

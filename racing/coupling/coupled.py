@@ -41,7 +41,7 @@ from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.figures import pyplot, save_figure
 from racing.perception.checkpoint import load_perception, save_perception
 from racing.perception.learner import PerceptionLearner, PerceptionUpdateConfig
-from racing.tracks.io import atomic_write_text
+from racing.atomic import atomic_write_text
 
 
 SHIPPED_COUPLED = Path(__file__).resolve().parents[2] / "models" / "coupled"  # agent.zip + perception.safetensors

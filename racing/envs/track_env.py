@@ -19,7 +19,7 @@ from racing.sim.client import BulletClient, direct_client
 from racing.sim.sensors import Camera, CameraConfig, Sonar, TrackLocator
 from racing.sim.sensors import ray_angles as resolve_ray_angles
 from racing.sim.world import TrackWorld, TrackWorlds, WorldConfig
-from racing.tracks.catalog import PROCEDURAL, procedural_source, resolve_source
+from racing.tracks.catalog import PROCEDURAL, parse_procedural, procedural_source, resolve_source
 from racing.tracks.generator import generate_track_spec
 from racing.tracks.geometry import Track, build_track
 
@@ -231,9 +231,11 @@ class TrackEnv(gym.Env):
             sources = [str(t) for t in track]
         if not sources:
             raise ValueError("track: give at least one track name, file, or 'procedural'")
-        for source in sources:
-            if source != PROCEDURAL:
-                resolve_source(source)  # fail now, with the track error, not at the first reset
+        for source in sources:  # fail now, with the track error, not at the first reset
+            if source != PROCEDURAL and parse_procedural(source) is None:
+                resolve_source(source)
+        # a generated track is built at its first draw: its seed parsed, it cannot fail, and a pool
+        # of hundreds would otherwise be generated before the first step
         return sources
 
     def _pick_track(self) -> tuple[str, Track]:

@@ -43,9 +43,7 @@ pixel driver) and ``end_rows`` ((K,) int64, the rows they belong to).
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 import zipfile
 from collections import deque
 from dataclasses import dataclass, fields
@@ -55,6 +53,7 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 
+from racing.atomic import atomic_path
 from racing.evaluation.reference import reference_lap
 from racing.evaluation.rollout import Driver, EpisodeCap, EpisodeResult, episode_seed, make_eval_env, run_episode
 
@@ -241,16 +240,8 @@ def save(telemetry: Telemetry, path: str | Path) -> None:
     """Write ``telemetry`` to ``path`` (.npz) atomically: a temp file, then a rename."""
     path = Path(path)
     arrays = {name: np.asarray(getattr(telemetry, name)) for name in FIELDS if getattr(telemetry, name) is not None}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
-        os.chmod(tmp, 0o644)  # mkstemp makes files private
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, tmp.open("wb") as handle:
+        np.savez_compressed(handle, **arrays)
 
 
 def load(path: str | Path) -> Telemetry:

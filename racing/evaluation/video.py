@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
 
+from racing.atomic import atomic_path
 from racing.evaluation.rollout import Driver, EpisodeCap, EpisodeResult, episode_seed, make_eval_env, run_episode
 
 
@@ -23,10 +22,6 @@ def record_video(driver: Driver, track: str, seed: int, path: str | Path,
     """
     env = make_eval_env(driver, track, cap, render_mode="rgb_array")
     control_hz = env.unwrapped.config.control_hz
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".mp4")
-    os.close(fd)
     writer = None
 
     def write_frame(env, info) -> None:
@@ -34,18 +29,16 @@ def record_video(driver: Driver, track: str, seed: int, path: str | Path,
         frame = env.render()
         if writer is None:
             height, width = frame.shape[:2]
-            writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), control_hz, (width, height))
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), control_hz, (width, height))
         writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
 
     try:
-        result = run_episode(driver, env, 0, episode_seed(seed, 0), on_step=write_frame)
-        writer.release()
-        writer = None
-        os.chmod(tmp, 0o644)  # mkstemp makes files private
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".mp4") as tmp:  # OpenCV picks the container from the name
+            result = run_episode(driver, env, 0, episode_seed(seed, 0), on_step=write_frame)
+            writer.release()
+            writer = None
     finally:
         if writer is not None:
             writer.release()
         env.close()
-        Path(tmp).unlink(missing_ok=True)
     return result

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import torch
@@ -19,6 +17,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file, safe_open
 
 import racing
+from racing.atomic import atomic_path
 from racing.perception.model import SonarNet, SonarNetConfig
 
 FORMAT = "racing-perception"
@@ -43,16 +42,8 @@ def save_perception(path: str | Path, model: SonarNet, metadata: dict) -> None:
         raise PerceptionCheckpointError(f"{path}: refusing to write non-finite weights")
     header = {"format": FORMAT, "format_version": FORMAT_VERSION, "racing_version": racing.__version__,
               "model": model.config.to_dict(), **metadata}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         save_file(state, tmp, metadata={"racing": json.dumps(header)})
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def read_perception_metadata(path: str | Path) -> dict:

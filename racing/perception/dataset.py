@@ -33,8 +33,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +40,7 @@ from typing import Sequence
 
 import numpy as np
 
-from racing.tracks.io import atomic_write_text
+from racing.atomic import atomic_path, atomic_write_text
 
 FORMAT = "racing-perception-data"
 FORMAT_VERSION = 2
@@ -73,17 +71,10 @@ def shard_arrays_spec(n_rays: int, n_actions: int, n_frames: int = 3, image_px: 
 
 def write_shard(path: Path, arrays: dict[str, np.ndarray]) -> str:
     """Write ``arrays`` as a compressed ``.npz`` at ``path`` atomically (temp file, then rename); its SHA-256."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
+    with atomic_path(path) as tmp:
+        with tmp.open("wb") as handle:
             np.savez_compressed(handle, **arrays)
-        digest = file_sha256(Path(tmp))
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        digest = file_sha256(tmp)
     return digest
 
 

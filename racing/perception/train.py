@@ -25,7 +25,7 @@ from racing.perception.dataset import DatasetError, PerceptionData, load_splits,
 from racing.perception.model import SonarNet, SonarNetConfig, count_parameters
 from racing.perception.plots import plot_loss_curves, plot_ray_errors, plot_sample
 from racing.perception.weighting import WEIGHTINGS, STEER, mean_steer_sensitivity, sample_weights
-from racing.tracks.io import atomic_write_text
+from racing.atomic import atomic_write_text
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ from racing.perception.wasserstein import (ClassCentres, GroundMatrix, feature_d
                                            normalised_activations, uniform_ground_matrix, update_ground,
                                            wasserstein_loss)
 from racing.perception.weighting import WEIGHTINGS, mean_steer_sensitivity, sample_weights
-from racing.tracks.io import atomic_write_text
+from racing.atomic import atomic_write_text
 
 TASKS = ("segmentation", "joint")
 LOSSES = ("ce", "wasserstein", "wasserstein-learned")

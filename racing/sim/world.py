@@ -20,7 +20,6 @@ from __future__ import annotations
 import atexit
 import functools
 import hashlib
-import os
 import tempfile
 from collections import OrderedDict
 from dataclasses import dataclass, fields
@@ -33,6 +32,7 @@ import scipy
 from pybullet_utils.bullet_client import BulletClient
 from scipy.spatial import cKDTree
 
+from racing.atomic import atomic_write_text
 from racing.configuration import check_fields, positive
 from racing.tracks.cache import cache_dir, read_entry, write_entry
 from racing.tracks.geometry import Track
@@ -136,10 +136,7 @@ def write_obj(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> None:
     """Write a Wavefront OBJ atomically (temp file, then rename), so readers never see half a mesh."""
     lines = [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(triangles).reshape(-1, 3)]
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as handle:
-        handle.write("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 class TrackWorld:

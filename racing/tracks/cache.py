@@ -19,11 +19,11 @@ import base64
 import hashlib
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
+from racing.atomic import atomic_write_text
 
 FORMAT = "racing-cache-entry/1"
 
@@ -57,16 +57,7 @@ def write_entry(path: Path, key: dict, scalars: dict[str, float], arrays: dict[s
         "sha256": _checksum(key, scalars, arrays),
     }
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as handle:
-                json.dump(entry, handle)
-            os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide a shared cache from other users
-            os.replace(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
+        atomic_write_text(path, json.dumps(entry))
     except OSError as err:
         warnings.warn(f"racing cache: cannot write to {path.parent} ({err.strerror or err}); going on without it",
                       RuntimeWarning, stacklevel=2)

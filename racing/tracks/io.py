@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from numbers import Real
 from pathlib import Path
 
 import numpy as np
 
+from racing.atomic import atomic_write_text
 from racing.tracks.errors import TrackError
 from racing.tracks.geometry import Track, TrackSpec, build_track
 from racing.tracks.torcs import read_torcs_track
@@ -152,19 +151,6 @@ def write_track_spec(spec: TrackSpec, path: str | Path) -> None:
     build_track(spec, path)
     text = json.dumps(spec_to_dict(spec), indent=1)
     atomic_write_text(path, text + "\n")
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes files private
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def read_racetrack_csv(path: str | Path, split: str = "test", name: str | None = None) -> TrackSpec:

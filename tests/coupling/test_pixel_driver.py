@@ -18,13 +18,13 @@ from racing.perception.train import predict
 TEST_ERROR_BOUND_M = 4.0  # mean |error| over rays on these test frames; the shipped CNN measures 2.34 m
 
 
-@pytest.mark.parametrize("track", ["meadow", "switchback"])  # the dev track, and a twisty test track
-def test_shipped_pixel_pipeline_laps(track):
+def test_shipped_pixel_pipeline_laps_the_dev_track_and_a_test_circuit():
     driver = load_pixel_driver(None, PIXEL_PIPELINE_PERCEPTION)  # the shipped agent on the Oracle's rays
     assert isinstance(driver, OracleDriver) and driver.agent.metadata["env"]["observation"] == "sonar"
-    result, = evaluate(lambda: driver, [track], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
-                       progress=False)
-    assert result.end == "lap_limit" and result.laps == 1, result
+    results = evaluate(partial(load_pixel_driver, None, PIXEL_PIPELINE_PERCEPTION), ["meadow", "switchback"],
+                       episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=2, progress=False)
+    for result in results:  # the dev track, and a twisty test track
+        assert result.end == "lap_limit" and result.laps == 1, result
 
 
 def test_a_ray_cnn_checkpoint_drives_through_its_own_rays_with_its_own_agent():

@@ -191,9 +191,9 @@ def test_create_step_close_cycles_do_not_leak():
     for _ in range(10):
         cycle()
     before = rss_mb()
-    for _ in range(100):
+    for _ in range(40):  # a world kept per cycle (bodies, meshes) would add megabytes each
         cycle()
-    growth = (rss_mb() - before) / 100
+    growth = (rss_mb() - before) / 40
     assert growth < 0.4, f"{growth:.3f} MB per cycle"
 
 

@@ -24,7 +24,7 @@ def first_cnn(tiny_dataset, tmp_path_factory):
 
 def test_a_dagger_round_drives_on_the_cnn_and_labels_with_the_truth(first_cnn, tmp_path):
     expert = collect_tiny(tmp_path / "expert", ROUND)
-    dagger = collect_tiny(tmp_path / "dagger", replace(ROUND, behaviour_perception=str(first_cnn)))
+    collect_tiny(tmp_path / "dagger", replace(ROUND, behaviour_perception=str(first_cnn)))
     assert read_manifest(tmp_path / "dagger")["config"]["behaviour_perception"] == str(first_cnn)
     assert expert["config"]["behaviour_perception"] is None
     on_truth, on_cnn = load_split(tmp_path / "expert", "train"), load_split(tmp_path / "dagger", "train")
