@@ -39,7 +39,8 @@ class OracleSonar(gym.Wrapper):
     segmenter). The speeds stay the car's own measurements, and the memory grid is carried by
     them and the yaw rate, read from the car as a gyro would (the one reading taken beyond the
     observation). ``segmenter=None`` reads the true segmentation instead of segmenting.
-    ``info["true_sonar"]`` keeps the true vector.
+    ``info["true_sonar"]`` keeps the true vector, ``info["frames"]`` the stacked frames seen
+    (as the ray CNN's wrapper does, so telemetry keeps a pixel driver's last frames).
     """
 
     def __init__(self, env: gym.Env, segmenter, config: OracleConfig, head=None, n_frames: int = 3) -> None:
@@ -72,7 +73,8 @@ class OracleSonar(gym.Wrapper):
         motion = (vx, vy, float(self.env.unwrapped.car.state.r))
         score_map = self.score_map(observation, info)
         sonar[:self.n_rays] = self.oracle.rays(score_map, motion, self.dt_s, observation["camera"])
-        return sonar, {**info, "true_sonar": observation["sonar"], "score_map": score_map[0]}
+        return sonar, {**info, "true_sonar": observation["sonar"], "frames": observation["camera"],
+                       "score_map": score_map[0]}
 
     def reset(self, **kwargs):
         self.oracle.reset()

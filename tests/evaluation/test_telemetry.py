@@ -10,7 +10,9 @@ from scipy.spatial import cKDTree
 from typer.testing import CliRunner
 
 import racing.evaluation.telemetry as telemetry_module
+from racing.agents.policy import SonarAgent
 from racing.cli import app
+from racing.coupling.oracle_driver import OracleDriver
 from racing.coupling.pixel_driver import RAY_CNN_AGENT, PixelDriver
 from racing.envs.scripted import CentreLineDriver, centre_line_action
 from racing.envs.track_env import TrackEnvConfig
@@ -136,6 +138,13 @@ def test_a_pixel_driver_keeps_the_cnns_rays_and_its_last_frames(tmp_path):
     np.testing.assert_array_equal(loaded.end_frames, telemetry.end_frames)
     plot_end(loaded, tmp_path / "end.png")
     assert (tmp_path / "end.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_oracle_pixel_driver_keeps_its_last_frames_and_measured_rays():
+    driver = OracleDriver(SonarAgent.load(RAY_CNN_AGENT))  # on the true segmentation: no segmenter to run
+    telemetry, _ = record(driver, "oracle-truth", "meadow", 0, EpisodeCap(max_laps=1, max_sim_time_s=3.0))
+    assert telemetry.rows == 61 and telemetry.end_frames.shape == (41, 3, 64, 64)
+    assert np.abs(telemetry.rays_driver_m - telemetry.rays_true_m).max() > 0.5  # measured, not the true rays
 
 
 def test_a_file_that_is_not_telemetry_is_refused_and_nothing_is_unpickled(tmp_path, circle_track_file):
