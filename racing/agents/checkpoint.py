@@ -21,8 +21,8 @@ import torch
 from gymnasium import spaces
 
 import racing
-from racing.atomic import atomic_write_bytes
 from racing.agents.config import AgentConfig
+from racing.atomic import atomic_write_bytes
 from racing.sim.sensors import ray_angles
 
 FORMAT = "racing-agent"

@@ -34,9 +34,9 @@ from tqdm import tqdm
 from racing.agents.checkpoint import copy_checkpoint
 from racing.agents.config import AgentConfig
 from racing.agents.select import CheckpointScore, best_checkpoint, score_checkpoints
+from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, from_dict, non_negative, positive, require, to_dict
 from racing.evaluation.rollout import EpisodeCap
-from racing.atomic import atomic_write_text
 
 FORMAT = "racing-sweep"
 

@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.agents.train import track_sources_per_env
+from racing.atomic import atomic_write_text
 from racing.coupling.messages import PredictedRays, RaysGradient
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
@@ -41,7 +42,6 @@ from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.figures import pyplot, save_figure
 from racing.perception.checkpoint import load_perception, save_perception
 from racing.perception.learner import PerceptionLearner, PerceptionUpdateConfig
-from racing.atomic import atomic_write_text
 
 
 SHIPPED_COUPLED = Path(__file__).resolve().parents[2] / "models" / "coupled"  # agent.zip + perception.safetensors

@@ -11,10 +11,10 @@ from typing import Sequence
 
 import numpy as np
 
+from racing.atomic import atomic_write_text
 from racing.evaluation.reference import ReferenceLap
 from racing.evaluation.rollout import OFF_TRACK_MERGE_S, EpisodeCap, EpisodeResult
 from racing.figures import pyplot, save_figure
-from racing.atomic import atomic_write_text
 
 
 def _per(km: float, count: int) -> float | None:

@@ -20,12 +20,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from racing.atomic import atomic_write_text
 from racing.perception.checkpoint import load_perception, save_perception
 from racing.perception.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
 from racing.perception.model import SonarNet, SonarNetConfig, count_parameters
 from racing.perception.plots import plot_loss_curves, plot_ray_errors, plot_sample
 from racing.perception.weighting import WEIGHTINGS, STEER, mean_steer_sensitivity, sample_weights
-from racing.atomic import atomic_write_text
 
 
 @dataclass(frozen=True)

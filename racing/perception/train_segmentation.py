@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from racing.atomic import atomic_write_text
 from racing.perception.checkpoint import save_perception
 from racing.perception.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
 from racing.perception.metrics import confusion_matrix, segmentation_scores
@@ -40,7 +41,6 @@ from racing.perception.wasserstein import (ClassCentres, GroundMatrix, feature_d
                                            normalised_activations, uniform_ground_matrix, update_ground,
                                            wasserstein_loss)
 from racing.perception.weighting import WEIGHTINGS, mean_steer_sensitivity, sample_weights
-from racing.atomic import atomic_write_text
 
 TASKS = ("segmentation", "joint")
 LOSSES = ("ce", "wasserstein", "wasserstein-learned")
