@@ -23,3 +23,6 @@ cp runs/segmenter-ce-pretrain/history.json models/segmenter-ce/history_pretrain.
 racing evaluate-perception --perception models/segmenter-ce/perception.safetensors --data data/perception \
     --split test --json models/segmenter-ce/eval_test.json --plot models/segmenter-ce/confusion.png \
     --sample models/segmenter-ce/sample.png --seed 0
+# driving on it: the shipped pixel pipeline's agent on the Oracle's rays from this map, dev and val
+racing evaluate --driver pixels --perception models/segmenter-ce/perception.safetensors \
+    --tracks split:dev,split:val --episodes 1 --max-laps 1 --seed 0 --json models/segmenter-ce/drive_val.json

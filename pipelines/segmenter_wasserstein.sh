@@ -18,3 +18,6 @@ cp pipelines/ground_matrix.toml models/segmenter-wasserstein/  # D ships with th
 racing evaluate-perception --perception models/segmenter-wasserstein/perception.safetensors --data data/perception \
     --split test --json models/segmenter-wasserstein/eval_test.json --plot models/segmenter-wasserstein/confusion.png \
     --sample models/segmenter-wasserstein/sample.png --seed 0
+# driving on it: the shipped pixel pipeline's agent on the Oracle's rays from this map, dev and val
+racing evaluate --driver pixels --perception models/segmenter-wasserstein/perception.safetensors \
+    --tracks split:dev,split:val --episodes 1 --max-laps 1 --seed 0 --json models/segmenter-wasserstein/drive_val.json

@@ -21,3 +21,6 @@ cp runs/segmenter-wasserstein-learned/{perception.safetensors,metrics.json,histo
 racing evaluate-perception --perception models/segmenter-wasserstein-learned/perception.safetensors \
     --data data/perception --split test --json models/segmenter-wasserstein-learned/eval_test.json \
     --plot models/segmenter-wasserstein-learned/confusion.png --sample models/segmenter-wasserstein-learned/sample.png --seed 0
+# driving on it: the shipped pixel pipeline's agent on the Oracle's rays from this map, dev and val
+racing evaluate --driver pixels --perception models/segmenter-wasserstein-learned/perception.safetensors \
+    --tracks split:dev,split:val --episodes 1 --max-laps 1 --seed 0 --json models/segmenter-wasserstein-learned/drive_val.json
