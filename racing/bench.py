@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import os
-from contextlib import contextmanager
+import resource
 import statistics
 import time
+from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -90,3 +92,35 @@ def pinned_to_one_core():
         yield core
     finally:
         os.sched_setaffinity(0, before)
+
+
+def peak_rss_mb() -> float:
+    """The process's peak resident memory so far."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+@dataclass(frozen=True)
+class ForwardBench:
+    batch: int
+    ms_per_batch: float
+    ms_per_frame: float
+    peak_rss_mb: float  # the process's peak resident memory after this batch size ran
+
+
+def bench_forward(forward: Callable, batch: int, repeats: int, seed: int = 0) -> ForwardBench:
+    """Median time of ``repeats`` calls of ``forward`` on one batch of random 3×64×64 uint8 frame
+    stacks, no gradients, after 10 to warm up the allocator and kernels."""
+    import numpy as np
+    import torch
+
+    frames = torch.from_numpy(np.random.default_rng(seed).integers(0, 256, (batch, 3, 64, 64), dtype=np.uint8))
+    times = []
+    with torch.no_grad():
+        for _ in range(10):
+            forward(frames)
+        for _ in range(repeats):
+            start = time.perf_counter()
+            forward(frames)
+            times.append(time.perf_counter() - start)
+    median = statistics.median(times)
+    return ForwardBench(batch, median * 1e3, median * 1e3 / batch, peak_rss_mb())

@@ -4,7 +4,6 @@ with ``--json``, every module of the pixel and Oracle paths timed and its peak m
 
 from __future__ import annotations
 
-import resource
 import statistics
 import time
 from dataclasses import dataclass
@@ -13,38 +12,15 @@ import numpy as np
 import torch
 from gymnasium.wrappers import TimeLimit
 
-from racing.bench import Timed
+from racing.bench import ForwardBench, Timed, bench_forward
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
 from racing.perception.model import fused_for_inference
 
 
-@dataclass(frozen=True)
-class InferenceResult:
-    batch: int
-    ms_per_batch: float
-    ms_per_frame: float
-    peak_rss_mb: float  # the process's peak resident memory after this batch size ran
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
-
-
-def bench_inference(driver: PixelDriver, batch: int, repeats: int, seed: int = 0) -> InferenceResult:
-    """Median time of ``repeats`` forward passes of one batch of random frames, no gradients."""
-    frames = torch.from_numpy(np.random.default_rng(seed).integers(0, 256, (batch, 3, 64, 64), dtype=np.uint8))
-    model = driver.model.eval()
-    times = []
-    with torch.no_grad():
-        for _ in range(10):  # warm up: allocator and kernels
-            model(frames)
-        for _ in range(repeats):
-            start = time.perf_counter()
-            model(frames)
-            times.append(time.perf_counter() - start)
-    median = statistics.median(times)
-    return InferenceResult(batch, median * 1e3, median * 1e3 / batch, peak_rss_mb())
+def bench_inference(driver: PixelDriver, batch: int, repeats: int, seed: int = 0) -> ForwardBench:
+    """The ray CNN's forward pass, timed by :func:`racing.bench.bench_forward`."""
+    return bench_forward(driver.model.eval(), batch, repeats, seed)
 
 
 @dataclass(frozen=True)
@@ -88,7 +64,6 @@ BATCHES = (1, 64)
 
 def _module_runner(name: str, setup: dict):
     """A function running module ``name`` on a batch of b frames; builds only what that module needs."""
-    import torch
 
     from racing.perception.oracle_rays import OracleConfig
 
@@ -164,7 +139,6 @@ def _status_mb(field: str) -> float:
 
 
 def _module_worker(name: str, setup: dict, repeats: int, queue) -> None:
-    import torch
 
     torch.set_num_threads(1)
     result = {"base_mb": _status_mb("VmRSS")}

@@ -8,16 +8,13 @@ a ray-only CNN are compared on the same frames.
 
 from __future__ import annotations
 
-import resource
-import statistics
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-import torch
 
+from racing.bench import ForwardBench, bench_forward
 from racing.perception.checkpoint import load_perception, read_perception_metadata
 from racing.perception.dataset import PerceptionData, load_splits
 from racing.perception.segmentation import SegNet, is_segmenter, load_segmenter, predict_segmentation
@@ -69,27 +66,7 @@ def _check_frames(path, config, data: PerceptionData) -> None:
                                         f"{list(data.frames.shape[1:])}")
 
 
-@dataclass(frozen=True)
-class SegmenterBench:
-    batch: int
-    ms_per_batch: float
-    ms_per_frame: float
-    peak_rss_mb: float  # the process's peak resident memory after this batch size ran
-
-
-def bench_segmenter(model: SegNet, batch: int, repeats: int, seed: int = 0) -> SegmenterBench:
-    """Median time of ``repeats`` forward passes (class scores and argmax mask) of one batch of
-    random frames, no gradients."""
-    frames = torch.from_numpy(np.random.default_rng(seed).integers(0, 256, (batch, 3, 64, 64), dtype=np.uint8))
+def bench_segmenter(model: SegNet, batch: int, repeats: int, seed: int = 0) -> ForwardBench:
+    """The forward pass (class scores and argmax mask), timed by :func:`racing.bench.bench_forward`."""
     model = model.eval()
-    times = []
-    with torch.no_grad():
-        for _ in range(5):  # warm up: allocator and kernels
-            model(frames).logits.argmax(1)
-        for _ in range(repeats):
-            start = time.perf_counter()
-            model(frames).logits.argmax(1)
-            times.append(time.perf_counter() - start)
-    median = statistics.median(times)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return SegmenterBench(batch, median * 1e3, median * 1e3 / batch, peak)
+    return bench_forward(lambda frames: model(frames).logits.argmax(1), batch, repeats, seed)
