@@ -1,4 +1,5 @@
-"""``racing bench``: env steps per second and where the time goes, on one core."""
+"""``racing bench``: env steps per second and where the time goes, on one core; and the forward-pass
+timer the CNN benches share (``bench_forward``)."""
 
 from __future__ import annotations
 

@@ -64,7 +64,6 @@ BATCHES = (1, 64)
 
 def _module_runner(name: str, setup: dict):
     """A function running module ``name`` on a batch of b frames; builds only what that module needs."""
-
     from racing.perception.oracle_rays import OracleConfig
 
     rng = np.random.default_rng(0)
@@ -139,7 +138,6 @@ def _status_mb(field: str) -> float:
 
 
 def _module_worker(name: str, setup: dict, repeats: int, queue) -> None:
-
     torch.set_num_threads(1)
     result = {"base_mb": _status_mb("VmRSS")}
     with torch.no_grad():
