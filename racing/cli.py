@@ -404,15 +404,26 @@ def select_agent_command(
     json_out: Path = typer.Option(None, "--json", help="Write every checkpoint's score as JSON.", callback=_file_out),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ray: str = typer.Option(None, "--ray", help=RAY_HELP, callback=_ray),
+    rays: str = typer.Option("true", "--rays", help="The rays each checkpoint drives on while scored: true (the "
+                             "sonar) or oracle (from pixels, as the pixel pipeline: the Oracle's rays on the "
+                             "shipped segmenter's map)."),
 ) -> None:
     """Score agent checkpoints on selection tracks and keep the best (highest mean distance)."""
     import json
+    from functools import partial
 
     from racing.agents.checkpoint import CheckpointError, copy_checkpoint
+    from racing.agents.policy import SonarAgent
     from racing.agents.select import best_checkpoint, score_checkpoints
-    from racing.evaluation.rollout import EpisodeCap
     from racing.atomic import atomic_write_text
+    from racing.coupling.pixel_driver import PIXEL_PIPELINE_PERCEPTION, load_pixel_driver
+    from racing.evaluation.rollout import EpisodeCap
+    from racing.perception.checkpoint import PerceptionCheckpointError
 
+    if rays not in ("true", "oracle"):
+        _fail(f"--rays: {rays!r} is not true or oracle")
+    make_driver = (SonarAgent.load if rays == "true"
+                   else partial(load_pixel_driver, perception_path=PIXEL_PIPELINE_PERCEPTION))
     try:
         sources = parse_tracks(tracks)
         held_out = [s for s in sources if resolve_source(s).split == "test"]
@@ -420,8 +431,8 @@ def select_agent_command(
             raise TrackError(", ".join(held_out), "a test track cannot select a checkpoint (it must stay held out)")
         with _interrupt_note(lambda: "nothing was written"), _ray_errors():
             scores = score_checkpoints(checkpoints, sources, episodes, seed, EpisodeCap(max_laps=max_laps), workers,
-                                       progress, ray)
-    except (TrackError, CheckpointError) as err:
+                                       progress, ray, make_driver)
+    except (TrackError, CheckpointError, PerceptionCheckpointError) as err:
         _fail(str(err))
     best = best_checkpoint(scores)
     typer.echo(f"{'checkpoint':<48} {'steps':>10} {'mean m':>8} {'min m':>8} {'lapped':>7}")
@@ -430,7 +441,7 @@ def select_agent_command(
         typer.echo(f"{str(s.path):<48} {s.num_timesteps:>10,} {s.mean_m:>8.0f} {s.min_m:>8.0f} "
                    f"{s.tracks_lapped:>3}/{s.tracks:<3}{mark}")
     if json_out is not None:
-        document = {"tracks": sources, "episodes": episodes, "seed": seed, "max_laps": max_laps,
+        document = {"tracks": sources, "episodes": episodes, "seed": seed, "max_laps": max_laps, "rays": rays,
                     "best": str(best.path),
                     "checkpoints": [{"path": str(s.path), "num_timesteps": s.num_timesteps, "mean_m": s.mean_m,
                                      "min_m": s.min_m, "tracks_lapped": s.tracks_lapped,

@@ -7,6 +7,7 @@ choice rests on more corners than a training-time evaluation can afford to drive
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -15,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from racing.agents.policy import SonarAgent
-from racing.evaluation.rollout import EpisodeCap, evaluate
+from racing.evaluation.rollout import Driver, EpisodeCap, evaluate
 
 
 @dataclass(frozen=True)
@@ -36,13 +37,18 @@ class CheckpointScore:
 
 def score_checkpoints(paths: Sequence[str | Path], tracks: Sequence[str], episodes: int, seed: int = 0,
                       cap: EpisodeCap = EpisodeCap(max_laps=1), workers: int | None = None,
-                      progress: bool = True, ray: str | None = None) -> list[CheckpointScore]:
+                      progress: bool = True, ray: str | None = None,
+                      make_driver: Callable[[Path], Driver] = SonarAgent.load) -> list[CheckpointScore]:
     """Every checkpoint driven ``episodes`` times on each of ``tracks`` (the
-    same seeds for all); with ``ray``, on that Ray cluster (see :func:`evaluate`)."""
+    same seeds for all); with ``ray``, on that Ray cluster (see :func:`evaluate`).
+
+    ``make_driver`` builds the driver of a checkpoint's path (picklable, for the workers): the
+    agent on the true sonar by default; the CLI's ``--rays oracle`` passes the pixel pipeline's
+    driver, so an agent trained for pixels is chosen as it will drive."""
     scores = []
     for path in paths:
         steps = SonarAgent.load(path).num_timesteps
-        results = evaluate(partial(SonarAgent.load, Path(path)), list(tracks), episodes, seed, cap, workers, progress,
+        results = evaluate(partial(make_driver, Path(path)), list(tracks), episodes, seed, cap, workers, progress,
                            ray)
         distances = np.array([r.distance_m for r in results])
         lapped = {r.track for r in results if r.laps >= 1}

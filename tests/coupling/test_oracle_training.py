@@ -1,13 +1,22 @@
-"""racing train-agent --rays oracle: the training envs sense the Oracle's rays; the checkpoint is a sonar agent."""
+"""--rays oracle: the training envs sense the Oracle's rays and the checkpoint is a sonar agent
+(train-agent); checkpoints are scored driving from pixels (select-agent)."""
 
+import json
 from dataclasses import replace
+from functools import partial
+from pathlib import Path
 
 import numpy as np
+from typer.testing import CliRunner
 
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
-from racing.coupling.oracle_driver import OracleSonar
+from racing.agents.select import score_checkpoints
+from racing.cli import app
+from racing.coupling.oracle_driver import OracleDriver, OracleSonar
 from racing.coupling.oracle_training import oracle_train_env, train_on_oracle_rays
+from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION, load_pixel_driver
+from racing.evaluation.rollout import EpisodeCap, evaluate
 
 TINY = AgentConfig(total_steps=256, n_envs=2, n_steps=128, batch_size=128, n_epochs=1, train_tracks=("sweepfield",),
                    procedural=False, eval_tracks=("sweepfield",), eval_every_steps=10**6,
@@ -32,3 +41,30 @@ def test_training_on_oracle_rays_writes_a_sonar_agent(tmp_path):
     assert result.num_timesteps == 256
     agent = SonarAgent.load(result.last_path)
     assert agent.metadata["env"]["observation"] == "sonar" and agent.num_rays == 19
+
+
+def test_select_agent_scores_a_checkpoint_as_the_pixel_pipeline_drives_it():
+    cap = EpisodeCap(max_laps=1, max_sim_time_s=10.0)
+    from_pixels = partial(load_pixel_driver, perception_path=PIXEL_PIPELINE_PERCEPTION)
+    pixels, = score_checkpoints([PIXEL_PIPELINE_AGENT], ["meadow"], 1, cap=cap, workers=1, progress=False,
+                                make_driver=from_pixels)
+    driven, = evaluate(partial(from_pixels, PIXEL_PIPELINE_AGENT), ["meadow"], 1, 0, cap, workers=1, progress=False)
+    sonar, = score_checkpoints([PIXEL_PIPELINE_AGENT], ["meadow"], 1, cap=cap, workers=1, progress=False)
+    assert pixels.mean_m == round(driven.distance_m, 1) and pixels.mean_m != sonar.mean_m
+
+
+def test_select_agent_rays_oracle_passes_the_pixel_driver_and_records_it(tmp_path, monkeypatch):
+    import racing.agents.select as select
+
+    seen = {}
+
+    def score(paths, tracks, *args):  # the CLI passes make_driver last
+        seen["driver"] = args[-1](Path(paths[0]))
+        return [select.CheckpointScore(Path(paths[0]), 0, 1.0, 1.0, 0, len(tracks), (1.0,))]
+
+    monkeypatch.setattr(select, "score_checkpoints", score)
+    result = CliRunner().invoke(app, ["select-agent", str(PIXEL_PIPELINE_AGENT), "--tracks", "meadow", "--rays",
+                                      "oracle", "--no-progress", "--json", str(tmp_path / "s.json")])
+    assert result.exit_code == 0, result.output
+    assert isinstance(seen["driver"], OracleDriver)
+    assert json.loads((tmp_path / "s.json").read_text())["rays"] == "oracle"
