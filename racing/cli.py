@@ -410,20 +410,18 @@ def select_agent_command(
 ) -> None:
     """Score agent checkpoints on selection tracks and keep the best (highest mean distance)."""
     import json
-    from functools import partial
 
     from racing.agents.checkpoint import CheckpointError, copy_checkpoint
     from racing.agents.policy import SonarAgent
     from racing.agents.select import best_checkpoint, score_checkpoints
     from racing.atomic import atomic_write_text
-    from racing.coupling.pixel_driver import PIXEL_PIPELINE_PERCEPTION, load_pixel_driver
+    from racing.coupling.pixel_driver import load_pixel_pipeline_driver
     from racing.evaluation.rollout import EpisodeCap
     from racing.perception.checkpoint import PerceptionCheckpointError
 
     if rays not in ("true", "oracle"):
         _fail(f"--rays: {rays!r} is not true or oracle")
-    make_driver = (SonarAgent.load if rays == "true"
-                   else partial(load_pixel_driver, perception_path=PIXEL_PIPELINE_PERCEPTION))
+    make_driver = SonarAgent.load if rays == "true" else load_pixel_pipeline_driver
     try:
         sources = parse_tracks(tracks)
         held_out = [s for s in sources if resolve_source(s).split == "test"]
@@ -463,19 +461,28 @@ def sweep(
                              callback=_dir_out),
     ray: str = typer.Option(None, "--ray", help=RAY_HELP, callback=_ray),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the trials as they finish."),
+    rays: str = typer.Option("true", "--rays", help="true: train and score on the sonar; oracle: train on the "
+                             "Oracle's rays (as train-agent --rays oracle) and score driving from pixels (as "
+                             "select-agent --rays oracle), for the pixel pipeline's agent."),
 ) -> None:
     """Train seeds of a recipe, score every kept checkpoint and choose the agent by a rule fixed first."""
     from racing.agents.checkpoint import CheckpointError
     from racing.agents.config import AgentConfig, ConfigError
-    from racing.agents.sweep import SweepError, SweepRule, parse_seeds, run_sweep, summary
+    from racing.agents.sweep import TRUE_SONAR, SweepError, SweepRule, parse_seeds, run_sweep, summary
     from racing.agents.train import TrainingDiverged
+    from racing.coupling.oracle_training import PIXEL_SWEEP
+    from racing.perception.checkpoint import PerceptionCheckpointError
 
+    if rays not in ("true", "oracle"):
+        _fail(f"--rays: {rays!r} is not true or oracle")
     try:
         agent_config, sweep_rule = AgentConfig.from_toml(config), SweepRule.from_toml(rule)
         seed_list = parse_seeds(seeds)
         with _interrupt_note(lambda: f"finished trials are kept in {out}; the same command resumes"), _ray_errors():
-            result = run_sweep(agent_config, seed_list, sweep_rule, out, ray, progress)
-    except (ConfigError, SweepError, CheckpointError, TrackError, TrainingDiverged) as err:
+            result = run_sweep(agent_config, seed_list, sweep_rule, out, ray, progress,
+                               TRUE_SONAR if rays == "true" else PIXEL_SWEEP)
+    except (ConfigError, SweepError, CheckpointError, PerceptionCheckpointError, TrackError,
+            TrainingDiverged) as err:
         _fail(str(err))
     typer.echo(summary(result, sweep_rule))
     typer.echo(f"wrote {out / 'table.csv'}" + (f" and {out / 'winner.zip'}" if result.winner is not None else ""))

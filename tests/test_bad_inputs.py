@@ -127,6 +127,8 @@ CASES = [
     (["train-agent", "--seed", "-1"], "--seed", "must be at least 0"),
     (["train-agent", "--rays", "sonar"], "--rays", "is not true or oracle"),
     (["select-agent", "{file}", "--tracks", "meadow", "--rays", "sonar"], "--rays", "is not true or oracle"),
+    (["sweep", "--config", "{file}", "--seeds", "1", "--rule", "{file}", "--out", "{dir}/sweep", "--rays", "sonar"],
+     "--rays", "is not true or oracle"),
     (["select-agent", str(SHIPPED_AGENT), "--tracks", "meadow", "--seed", "-3"], "--seed", "must be at least 0"),
     (["collect", "--seed", "-1"], "--seed", "must be at least 0"),
     (["train-perception", "--seed", "-1"], "--seed", "must be at least 0"),

@@ -15,6 +15,11 @@ were seen. A finished trial is its directory ``OUT/seed-N`` (written in full, th
 place), so a re-run skips it; an unfinished one is trained again from the start, so each seed's
 result is what an uninterrupted run gives. With ``--ray`` the trials are one-CPU Ray tasks and
 their files come back to this process; without it they run here one after the other.
+
+A :class:`SweepDriving` says how the seeds are trained and their checkpoints driven while
+scored: on the true sonar by default (:data:`TRUE_SONAR`); the CLI's ``--rays oracle`` passes
+the pixel pipeline's (training on the Oracle's rays, scoring from pixels), which lives in
+``racing.coupling``. Its name is recorded with the recipe and the rule.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import json
 import shutil
 import tempfile
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
@@ -33,12 +39,27 @@ from tqdm import tqdm
 
 from racing.agents.checkpoint import copy_checkpoint
 from racing.agents.config import AgentConfig
+from racing.agents.policy import SonarAgent
 from racing.agents.select import CheckpointScore, best_checkpoint, score_checkpoints
+from racing.agents.train import train_agent
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, from_dict, non_negative, positive, require, to_dict
-from racing.evaluation.rollout import EpisodeCap
+from racing.evaluation.rollout import Driver, EpisodeCap
 
 FORMAT = "racing-sweep"
+
+
+@dataclass(frozen=True)
+class SweepDriving:
+    """How a sweep trains its seeds and drives checkpoints while scoring them (both picklable,
+    for Ray workers)."""
+
+    name: str  # recorded in sweep.json: a re-run must drive the same way
+    train: Callable  # as train_agent(config, out, progress=...)
+    make_driver: Callable[[Path], Driver]  # a checkpoint's path to its driver, as for score_checkpoints
+
+
+TRUE_SONAR = SweepDriving("true", train_agent, SonarAgent.load)
 
 
 class SweepError(ValueError):
@@ -172,36 +193,36 @@ def _score(entry: dict) -> CheckpointScore:
                            entry["tracks_lapped"], entry["tracks"], tuple(entry["track_means_m"]))
 
 
-def _drive(paths: Sequence[Path], tracks: TrackSet, workers: int | None, ray: str | None = None):
+def _drive(paths: Sequence[Path], tracks: TrackSet, driving: SweepDriving, workers: int | None,
+           ray: str | None = None):
     return score_checkpoints(paths, tracks.tracks, tracks.episodes, tracks.seed, tracks.cap, workers,
-                             progress=False, ray=ray)
+                             progress=False, ray=ray, make_driver=driving.make_driver)
 
 
 class Trial:
     """One seed, trained and scored in a temporary directory: its result and every file it wrote
     (so a Ray worker on another node needs no disk shared with this process)."""
 
-    def __init__(self, config: AgentConfig, rule: SweepRule) -> None:
+    def __init__(self, config: AgentConfig, rule: SweepRule, driving: SweepDriving = TRUE_SONAR) -> None:
         self.config = config
         self.rule = rule
+        self.driving = driving
 
     def __call__(self, seed: int) -> tuple[dict, dict[str, bytes]]:
-        from racing.agents.train import train_agent
-
         select = self.rule.selection
         with tempfile.TemporaryDirectory(prefix=f"racing-sweep-{seed}-") as tmp:
             out = Path(tmp)
-            train_agent(replace(self.config, seed=seed, keep_eval_checkpoints=True), out, progress=False)
+            self.driving.train(replace(self.config, seed=seed, keep_eval_checkpoints=True), out, progress=False)
             kept = [p for p in sorted((out / "evaluated").glob("step-*.zip"))
                     if select.min_step <= int(p.stem.split("-")[1]) <= (select.max_step or float("inf"))]
-            scores = _drive(kept, select, workers=1)
+            scores = _drive(kept, select, self.driving, workers=1)
             result = {"seed": seed, "checkpoints": [_score_dict(s, s.path.relative_to(out).as_posix())
                                                     for s in scores], "finalist": None, "fresh": None}
             if scores:
                 finalist = best_checkpoint(scores)
                 result["finalist"] = finalist.path.relative_to(out).as_posix()
                 if self.rule.qualify is not None:
-                    fresh, = _drive([finalist.path], self.rule.qualify, workers=1)
+                    fresh, = _drive([finalist.path], self.rule.qualify, self.driving, workers=1)
                     result["fresh"] = _score_dict(fresh, result["finalist"])
             files = {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
         return result, files
@@ -243,9 +264,9 @@ def _check_recorded(out: Path, document: dict) -> None:
         raise SweepError(f"{path}: not a sweep record (not JSON); sweep into a new --out") from None
     if not isinstance(recorded, dict) or recorded.get("format") != FORMAT:
         raise SweepError(f"{path}: not a sweep record; sweep into a new --out")
-    for key in ("config", "rule"):
-        if recorded.get(key) != document[key]:
-            raise SweepError(f"{path}: {out} was swept with a different {'recipe' if key == 'config' else 'rule'}; "
+    for key, what in (("config", "recipe"), ("rule", "rule"), ("rays", "--rays")):
+        if recorded.get(key, TRUE_SONAR.name if key == "rays" else None) != document[key]:
+            raise SweepError(f"{path}: {out} was swept with a different {what}; "
                              f"a rule is fixed before any score is seen: sweep into a new --out")
 
 
@@ -316,9 +337,8 @@ def _describe_trial(trial: dict, incumbent: dict | None, rule: SweepRule) -> str
 
 
 def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_dir: str | Path,
-              ray: str | None = None, progress: bool = True) -> SweepResult:
+              ray: str | None = None, progress: bool = True, driving: SweepDriving = TRUE_SONAR) -> SweepResult:
     """Every seed's trial (those already in ``out_dir`` skipped), the table and the winner."""
-    from racing.agents.policy import SonarAgent
     from racing.agents.train import check_train_tracks
 
     out = Path(out_dir)
@@ -331,14 +351,14 @@ def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_di
         connect(ray)  # before anything is written: an address where nothing answers is one line
     out.mkdir(parents=True, exist_ok=True)
     _check_recorded(out, {"format": FORMAT, "config": json.loads(json.dumps(config.to_dict())),
-                          "rule": json.loads(json.dumps(to_dict(rule)))})
+                          "rule": json.loads(json.dumps(to_dict(rule))), "rays": driving.name})
     incumbent = None
     if rule.qualify is not None:
         path = out / "incumbent.json"
         if path.is_file():
             incumbent = json.loads(path.read_text())
         else:
-            score, = _drive([Path(rule.qualify.incumbent)], rule.qualify, workers=None, ray=ray)
+            score, = _drive([Path(rule.qualify.incumbent)], rule.qualify, driving, workers=None, ray=ray)
             incumbent = _score_dict(score, rule.qualify.incumbent)
             atomic_write_text(path, json.dumps(incumbent, indent=1) + "\n")
     trials = {seed: _read_trial(out, seed) for seed in seeds}
@@ -358,11 +378,11 @@ def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_di
 
     try:
         if ray is not None:
-            for _, (result, files) in on_actors(ray, Trial, (config, rule), todo):
+            for _, (result, files) in on_actors(ray, Trial, (config, rule, driving), todo):
                 _write_trial(out, result, files)
                 finished(result)
         else:
-            trial = Trial(config, rule)
+            trial = Trial(config, rule, driving)
             for seed in todo:
                 result, files = trial(seed)
                 _write_trial(out, result, files)

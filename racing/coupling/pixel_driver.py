@@ -72,3 +72,10 @@ def load_pixel_driver(agent_path: str | Path | None, perception_path: str | Path
     if is_segmenter(read_perception_metadata(perception_path)):
         return OracleDriver.load(agent_path or PIXEL_PIPELINE_AGENT, perception_path)
     return PixelDriver.load(agent_path or RAY_CNN_AGENT, perception_path)
+
+
+def load_pixel_pipeline_driver(agent_path: str | Path) -> OracleDriver:
+    """An agent checkpoint driving as the pixel pipeline does: on the Oracle's rays from the
+    shipped segmenter's map (``select-agent --rays oracle`` scores checkpoints so)."""
+    return load_pixel_driver(agent_path, PIXEL_PIPELINE_PERCEPTION)
+

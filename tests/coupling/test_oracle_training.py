@@ -7,15 +7,18 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
 from racing.agents.select import score_checkpoints
+from racing.agents.sweep import SelectionRule, SweepError, SweepRule, run_sweep
 from racing.cli import app
 from racing.coupling.oracle_driver import OracleDriver, OracleSonar
-from racing.coupling.oracle_training import oracle_train_env, train_on_oracle_rays
-from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION, load_pixel_driver
+from racing.coupling.oracle_training import PIXEL_SWEEP, oracle_train_env, train_on_oracle_rays
+from racing.coupling.pixel_driver import (PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION, load_pixel_driver,
+                                          load_pixel_pipeline_driver)
 from racing.evaluation.rollout import EpisodeCap, evaluate
 
 TINY = AgentConfig(total_steps=256, n_envs=2, n_steps=128, batch_size=128, n_epochs=1, train_tracks=("sweepfield",),
@@ -45,10 +48,10 @@ def test_training_on_oracle_rays_writes_a_sonar_agent(tmp_path):
 
 def test_select_agent_scores_a_checkpoint_as_the_pixel_pipeline_drives_it():
     cap = EpisodeCap(max_laps=1, max_sim_time_s=10.0)
-    from_pixels = partial(load_pixel_driver, perception_path=PIXEL_PIPELINE_PERCEPTION)
     pixels, = score_checkpoints([PIXEL_PIPELINE_AGENT], ["meadow"], 1, cap=cap, workers=1, progress=False,
-                                make_driver=from_pixels)
-    driven, = evaluate(partial(from_pixels, PIXEL_PIPELINE_AGENT), ["meadow"], 1, 0, cap, workers=1, progress=False)
+                                make_driver=load_pixel_pipeline_driver)
+    driven, = evaluate(partial(load_pixel_driver, PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION), ["meadow"], 1, 0,
+                       cap, workers=1, progress=False)
     sonar, = score_checkpoints([PIXEL_PIPELINE_AGENT], ["meadow"], 1, cap=cap, workers=1, progress=False)
     assert pixels.mean_m == round(driven.distance_m, 1) and pixels.mean_m != sonar.mean_m
 
@@ -68,3 +71,18 @@ def test_select_agent_rays_oracle_passes_the_pixel_driver_and_records_it(tmp_pat
     assert result.exit_code == 0, result.output
     assert isinstance(seen["driver"], OracleDriver)
     assert json.loads((tmp_path / "s.json").read_text())["rays"] == "oracle"
+
+
+def test_a_sweep_for_pixels_trains_on_the_oracles_rays_and_scores_from_pixels(tmp_path):
+    config = replace(TINY, eval_every_steps=128, keep_eval_checkpoints=True)
+    rule = SweepRule(SelectionRule(tracks=("meadow",), max_seconds=6.0))
+    result = run_sweep(config, [1], rule, tmp_path, progress=False, driving=PIXEL_SWEEP)
+    kept = sorted((tmp_path / "seed-1" / "evaluated").glob("step-*.zip"))
+    expected = score_checkpoints(kept, ["meadow"], 1, cap=rule.selection.cap, workers=1, progress=False,
+                                 make_driver=load_pixel_pipeline_driver)
+    assert [c["mean_m"] for c in result.trials[0]["checkpoints"]] == [s.mean_m for s in expected]
+    assert json.loads((tmp_path / "sweep.json").read_text())["rays"] == "oracle"
+    assert (tmp_path / "winner.zip").is_file()
+    with pytest.raises(SweepError, match="different --rays"):
+        run_sweep(config, [1], rule, tmp_path, progress=False)  # the same directory, on the true sonar
+
