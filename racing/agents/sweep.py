@@ -41,7 +41,7 @@ from racing.agents.checkpoint import copy_checkpoint
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
 from racing.agents.select import CheckpointScore, best_checkpoint, score_checkpoints
-from racing.agents.train import train_agent
+from racing.agents.train import check_train_tracks, train_agent
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, from_dict, non_negative, positive, require, to_dict
 from racing.evaluation.rollout import Driver, EpisodeCap
@@ -339,8 +339,6 @@ def _describe_trial(trial: dict, incumbent: dict | None, rule: SweepRule) -> str
 def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_dir: str | Path,
               ray: str | None = None, progress: bool = True, driving: SweepDriving = TRUE_SONAR) -> SweepResult:
     """Every seed's trial (those already in ``out_dir`` skipped), the table and the winner."""
-    from racing.agents.train import check_train_tracks
-
     out = Path(out_dir)
     check_train_tracks(config)
     if rule.qualify is not None:
