@@ -464,6 +464,8 @@ def sweep(
     rays: str = typer.Option("true", "--rays", help="true: train and score on the sonar; oracle: train on the "
                              "Oracle's rays (as train-agent --rays oracle) and score driving from pixels (as "
                              "select-agent --rays oracle), for the pixel pipeline's agent."),
+    resume: Path = typer.Option(None, "--resume", help="Every seed fine-tunes this checkpoint to the recipe's "
+                                                       "total steps (as train-agent --resume)."),
 ) -> None:
     """Train seeds of a recipe, score every kept checkpoint and choose the agent by a rule fixed first."""
     from racing.agents.checkpoint import CheckpointError
@@ -480,7 +482,7 @@ def sweep(
         seed_list = parse_seeds(seeds)
         with _interrupt_note(lambda: f"finished trials are kept in {out}; the same command resumes"), _ray_errors():
             result = run_sweep(agent_config, seed_list, sweep_rule, out, ray, progress,
-                               TRUE_SONAR if rays == "true" else PIXEL_SWEEP)
+                               TRUE_SONAR if rays == "true" else PIXEL_SWEEP, resume)
     except (ConfigError, SweepError, CheckpointError, PerceptionCheckpointError, TrackError,
             TrainingDiverged) as err:
         _fail(str(err))

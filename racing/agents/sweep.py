@@ -41,7 +41,7 @@ from racing.agents.checkpoint import copy_checkpoint
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
 from racing.agents.select import CheckpointScore, best_checkpoint, score_checkpoints
-from racing.agents.train import check_train_tracks, train_agent
+from racing.agents.train import check_resume, check_train_tracks, train_agent
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, from_dict, non_negative, positive, require, to_dict
 from racing.evaluation.rollout import Driver, EpisodeCap
@@ -55,7 +55,7 @@ class SweepDriving:
     for Ray workers)."""
 
     name: str  # recorded in sweep.json: a re-run must drive the same way
-    train: Callable  # as train_agent(config, out, progress=...)
+    train: Callable  # as train_agent(config, out, resume, progress=...)
     make_driver: Callable[[Path], Driver]  # a checkpoint's path to its driver, as for score_checkpoints
 
 
@@ -203,16 +203,19 @@ class Trial:
     """One seed, trained and scored in a temporary directory: its result and every file it wrote
     (so a Ray worker on another node needs no disk shared with this process)."""
 
-    def __init__(self, config: AgentConfig, rule: SweepRule, driving: SweepDriving = TRUE_SONAR) -> None:
+    def __init__(self, config: AgentConfig, rule: SweepRule, driving: SweepDriving = TRUE_SONAR,
+                 resume: Path | None = None) -> None:
         self.config = config
         self.rule = rule
         self.driving = driving
+        self.resume = resume
 
     def __call__(self, seed: int) -> tuple[dict, dict[str, bytes]]:
         select = self.rule.selection
         with tempfile.TemporaryDirectory(prefix=f"racing-sweep-{seed}-") as tmp:
             out = Path(tmp)
-            self.driving.train(replace(self.config, seed=seed, keep_eval_checkpoints=True), out, progress=False)
+            self.driving.train(replace(self.config, seed=seed, keep_eval_checkpoints=True), out, self.resume,
+                               progress=False)
             kept = [p for p in sorted((out / "evaluated").glob("step-*.zip"))
                     if select.min_step <= int(p.stem.split("-")[1]) <= (select.max_step or float("inf"))]
             scores = _drive(kept, select, self.driving, workers=1)
@@ -264,7 +267,7 @@ def _check_recorded(out: Path, document: dict) -> None:
         raise SweepError(f"{path}: not a sweep record (not JSON); sweep into a new --out") from None
     if not isinstance(recorded, dict) or recorded.get("format") != FORMAT:
         raise SweepError(f"{path}: not a sweep record; sweep into a new --out")
-    for key, what in (("config", "recipe"), ("rule", "rule"), ("rays", "--rays")):
+    for key, what in (("config", "recipe"), ("rule", "rule"), ("rays", "--rays"), ("resume", "--resume")):
         if recorded.get(key, TRUE_SONAR.name if key == "rays" else None) != document[key]:
             raise SweepError(f"{path}: {out} was swept with a different {what}; "
                              f"a rule is fixed before any score is seen: sweep into a new --out")
@@ -337,10 +340,15 @@ def _describe_trial(trial: dict, incumbent: dict | None, rule: SweepRule) -> str
 
 
 def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_dir: str | Path,
-              ray: str | None = None, progress: bool = True, driving: SweepDriving = TRUE_SONAR) -> SweepResult:
-    """Every seed's trial (those already in ``out_dir`` skipped), the table and the winner."""
+              ray: str | None = None, progress: bool = True, driving: SweepDriving = TRUE_SONAR,
+              resume: str | Path | None = None) -> SweepResult:
+    """Every seed's trial (those already in ``out_dir`` skipped), the table and the winner; with
+    ``resume``, every seed fine-tunes that checkpoint to the recipe's total steps."""
     out = Path(out_dir)
     check_train_tracks(config)
+    resume = None if resume is None else Path(resume)
+    if resume is not None:
+        check_resume(config, resume)  # a CheckpointError now, not in every trial
     if rule.qualify is not None:
         SonarAgent.load(rule.qualify.incumbent)  # a CheckpointError now, not after the training
     if ray is not None:
@@ -349,7 +357,8 @@ def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_di
         connect(ray)  # before anything is written: an address where nothing answers is one line
     out.mkdir(parents=True, exist_ok=True)
     _check_recorded(out, {"format": FORMAT, "config": json.loads(json.dumps(config.to_dict())),
-                          "rule": json.loads(json.dumps(to_dict(rule))), "rays": driving.name})
+                          "rule": json.loads(json.dumps(to_dict(rule))), "rays": driving.name,
+                          "resume": None if resume is None else str(resume)})
     incumbent = None
     if rule.qualify is not None:
         path = out / "incumbent.json"
@@ -376,11 +385,11 @@ def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_di
 
     try:
         if ray is not None:
-            for _, (result, files) in on_actors(ray, Trial, (config, rule, driving), todo):
+            for _, (result, files) in on_actors(ray, Trial, (config, rule, driving, resume), todo):
                 _write_trial(out, result, files)
                 finished(result)
         else:
-            trial = Trial(config, rule, driving)
+            trial = Trial(config, rule, driving, resume)
             for seed in todo:
                 result, files = trial(seed)
                 _write_trial(out, result, files)

@@ -73,16 +73,20 @@ def test_select_agent_rays_oracle_passes_the_pixel_driver_and_records_it(tmp_pat
     assert json.loads((tmp_path / "s.json").read_text())["rays"] == "oracle"
 
 
-def test_a_sweep_for_pixels_trains_on_the_oracles_rays_and_scores_from_pixels(tmp_path):
-    config = replace(TINY, eval_every_steps=128, keep_eval_checkpoints=True)
+def test_a_sweep_for_pixels_fine_tunes_on_the_oracles_rays_and_scores_from_pixels(tmp_path):
+    start = train_on_oracle_rays(TINY, tmp_path / "start", progress=False).last_path  # 256 steps
+    config = replace(TINY, total_steps=512, eval_every_steps=128, keep_eval_checkpoints=True)
     rule = SweepRule(SelectionRule(tracks=("meadow",), max_seconds=6.0))
-    result = run_sweep(config, [1], rule, tmp_path, progress=False, driving=PIXEL_SWEEP)
-    kept = sorted((tmp_path / "seed-1" / "evaluated").glob("step-*.zip"))
+    out = tmp_path / "sweep"
+    result = run_sweep(config, [1], rule, out, progress=False, driving=PIXEL_SWEEP, resume=start)
+    kept = sorted((out / "seed-1" / "evaluated").glob("step-*.zip"))
+    assert kept and all(SonarAgent.load(p).num_timesteps > 256 for p in kept)  # fine-tuned from the start
     expected = score_checkpoints(kept, ["meadow"], 1, cap=rule.selection.cap, workers=1, progress=False,
                                  make_driver=load_pixel_pipeline_driver)
     assert [c["mean_m"] for c in result.trials[0]["checkpoints"]] == [s.mean_m for s in expected]
-    assert json.loads((tmp_path / "sweep.json").read_text())["rays"] == "oracle"
-    assert (tmp_path / "winner.zip").is_file()
+    recorded = json.loads((out / "sweep.json").read_text())
+    assert recorded["rays"] == "oracle" and recorded["resume"] == str(start)
+    assert (out / "winner.zip").is_file()
     with pytest.raises(SweepError, match="different --rays"):
-        run_sweep(config, [1], rule, tmp_path, progress=False)  # the same directory, on the true sonar
+        run_sweep(config, [1], rule, out, progress=False, resume=start)  # the same directory, on the true sonar
 
