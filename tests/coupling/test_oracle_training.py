@@ -11,15 +11,14 @@ import pytest
 from typer.testing import CliRunner
 
 from racing.agents.config import AgentConfig
-from racing.agents.policy import SonarAgent
+from racing.agents.policy import SHIPPED_AGENT, SonarAgent
 from racing.agents.select import score_checkpoints
 from racing.agents.sweep import SelectionRule, SweepError, SweepRule, run_sweep
 from racing.cli import app
 from racing.coupling.oracle_driver import OracleDriver, OracleSonar
 from racing.coupling.oracle_training import PIXEL_SWEEP, oracle_train_env, train_on_oracle_rays
-from racing.coupling.pixel_driver import (PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION, load_pixel_driver,
-                                          load_pixel_pipeline_driver)
-from racing.evaluation.rollout import EpisodeCap, evaluate
+from racing.coupling.pixel_driver import (PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION, load_pixel_driver)
+from racing.evaluation.rollout import evaluate
 
 TINY = AgentConfig(total_steps=256, n_envs=2, n_steps=128, batch_size=128, n_epochs=1, train_tracks=("sweepfield",),
                    procedural=False, eval_tracks=("sweepfield",), eval_every_steps=10**6,
@@ -46,16 +45,6 @@ def test_training_on_oracle_rays_writes_a_sonar_agent(tmp_path):
     assert agent.metadata["env"]["observation"] == "sonar" and agent.num_rays == 19
 
 
-def test_select_agent_scores_a_checkpoint_as_the_pixel_pipeline_drives_it():
-    cap = EpisodeCap(max_laps=1, max_sim_time_s=10.0)
-    pixels, = score_checkpoints([PIXEL_PIPELINE_AGENT], ["meadow"], 1, cap=cap, workers=1, progress=False,
-                                make_driver=load_pixel_pipeline_driver)
-    driven, = evaluate(partial(load_pixel_driver, PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION), ["meadow"], 1, 0,
-                       cap, workers=1, progress=False)
-    sonar, = score_checkpoints([PIXEL_PIPELINE_AGENT], ["meadow"], 1, cap=cap, workers=1, progress=False)
-    assert pixels.mean_m == round(driven.distance_m, 1) and pixels.mean_m != sonar.mean_m
-
-
 def test_select_agent_rays_oracle_passes_the_pixel_driver_and_records_it(tmp_path, monkeypatch):
     import racing.agents.select as select
 
@@ -74,16 +63,24 @@ def test_select_agent_rays_oracle_passes_the_pixel_driver_and_records_it(tmp_pat
 
 
 def test_a_sweep_for_pixels_fine_tunes_on_the_oracles_rays_and_scores_from_pixels(tmp_path):
-    start = train_on_oracle_rays(TINY, tmp_path / "start", progress=False).last_path  # 256 steps
-    config = replace(TINY, total_steps=512, eval_every_steps=128, keep_eval_checkpoints=True)
+    start = SHIPPED_AGENT  # a driver that moves, so that its scores can tell pixels from sonar
+    steps = SonarAgent.load(start).num_timesteps
+    recipe = AgentConfig.from_toml(Path(__file__).parents[2] / "pipelines" / "sonar_agent_oracle.toml")
+    config = replace(recipe, total_steps=steps + 256, n_envs=2, n_steps=64, batch_size=128, n_epochs=1,
+                     procedural=False, train_tracks=("sweepfield",), eval_tracks=("sweepfield",),
+                     eval_every_steps=128, checkpoint_every_steps=10**6)
     rule = SweepRule(SelectionRule(tracks=("meadow",), max_seconds=6.0))
     out = tmp_path / "sweep"
     result = run_sweep(config, [1], rule, out, progress=False, driving=PIXEL_SWEEP, resume=start)
     kept = sorted((out / "seed-1" / "evaluated").glob("step-*.zip"))
-    assert kept and all(SonarAgent.load(p).num_timesteps > 256 for p in kept)  # fine-tuned from the start
-    expected = score_checkpoints(kept, ["meadow"], 1, cap=rule.selection.cap, workers=1, progress=False,
-                                 make_driver=load_pixel_pipeline_driver)
-    assert [c["mean_m"] for c in result.trials[0]["checkpoints"]] == [s.mean_m for s in expected]
+    assert kept and all(SonarAgent.load(p).num_timesteps > steps for p in kept)  # fine-tuned from the start
+    scored = [c["mean_m"] for c in result.trials[0]["checkpoints"]]
+    driven = [evaluate(partial(load_pixel_driver, p, PIXEL_PIPELINE_PERCEPTION), ["meadow"], 1, 0, rule.selection.cap,
+                       workers=1, progress=False)[0].distance_m for p in kept]
+    on_sonar = score_checkpoints(kept, ["meadow"], 1, cap=rule.selection.cap, workers=1, progress=False)
+    assert scored == [round(d, 1) for d in driven]  # as the pixel pipeline drives them
+    assert scored != [s.mean_m for s in on_sonar], (scored, on_sonar)  # not on the true sonar
+    assert min(scored) > 50.0  # it drove
     recorded = json.loads((out / "sweep.json").read_text())
     assert recorded["rays"] == "oracle" and recorded["resume"] == str(start)
     assert (out / "winner.zip").is_file()
