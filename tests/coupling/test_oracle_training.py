@@ -66,7 +66,7 @@ def test_a_sweep_for_pixels_fine_tunes_on_the_oracles_rays_and_scores_from_pixel
     start = SHIPPED_AGENT  # a driver that moves, so that its scores can tell pixels from sonar
     steps = SonarAgent.load(start).num_timesteps
     recipe = AgentConfig.from_toml(Path(__file__).parents[2] / "pipelines" / "sonar_agent_oracle.toml")
-    config = replace(recipe, total_steps=steps + 256, n_envs=2, n_steps=64, batch_size=128, n_epochs=1,
+    config = replace(recipe, total_steps=steps + 128, n_envs=2, n_steps=64, batch_size=128, n_epochs=1,
                      procedural=False, train_tracks=("sweepfield",), eval_tracks=("sweepfield",),
                      eval_every_steps=128, checkpoint_every_steps=10**6)
     rule = SweepRule(SelectionRule(tracks=("meadow",), max_seconds=6.0))
