@@ -1010,8 +1010,7 @@ def bench_pixels(
     import torch
 
     from racing.agents.checkpoint import CheckpointError
-    from racing.bench import pinned_to_one_core
-    from racing.bench import peak_rss_mb
+    from racing.bench import peak_rss_mb, pinned_to_one_core
     from racing.coupling.bench import bench_inference, bench_pipeline
     from racing.coupling.oracle_driver import OracleDriver
     from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, RAY_CNN_AGENT, PixelDriver
