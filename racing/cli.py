@@ -72,6 +72,14 @@ def _dir_out(value: Path | None) -> Path | None:
 
 RAY_HELP = ("Run on Ray: auto (a new local instance, or the cluster in RAY_ADDRESS) or a cluster's address "
             "(needs the ray extra).")
+PERCEPTION_HELP = "pixels: a segmenter or ray CNN checkpoint instead of the shipped segmenter."
+
+
+def _rays(value: str) -> str:
+    """--rays: true (the sonar) or oracle (the Oracle's rays, as the pixel pipeline measures them)."""
+    if value not in ("true", "oracle"):
+        _fail(f"--rays: {value!r} is not true or oracle")
+    return value
 
 
 def _ray(value: str | None) -> str | None:
@@ -331,7 +339,7 @@ def train_agent_command(
     resume: Path = typer.Option(None, "--resume", help="Continue from this checkpoint up to the total steps."),
     rays: str = typer.Option("true", "--rays", help="What the training envs' rays are: true (the sonar) or oracle "
                              "(measured by the Oracle on the camera's true segmentation, as the pixel pipeline "
-                             "measures them; renders every step)."),
+                             "measures them; renders every step).", callback=_rays),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Train a sonar agent (stable-baselines3 PPO or A2C) on the train tracks, headless."""
@@ -342,8 +350,6 @@ def train_agent_command(
     from racing.agents.train import TrainingDiverged, train_agent
     from racing.coupling.oracle_training import train_on_oracle_rays
 
-    if rays not in ("true", "oracle"):
-        _fail(f"--rays: {rays!r} is not true or oracle")
 
     overrides = {k: v for k, v in dict(algorithm=algo, total_steps=steps, seed=seed, procedural=procedural).items()
                  if v is not None}
@@ -406,7 +412,7 @@ def select_agent_command(
     ray: str = typer.Option(None, "--ray", help=RAY_HELP, callback=_ray),
     rays: str = typer.Option("true", "--rays", help="The rays each checkpoint drives on while scored: true (the "
                              "sonar) or oracle (from pixels, as the pixel pipeline: the Oracle's rays on the "
-                             "shipped segmenter's map)."),
+                             "shipped segmenter's map).", callback=_rays),
 ) -> None:
     """Score agent checkpoints on selection tracks and keep the best (highest mean distance)."""
     import json
@@ -419,8 +425,6 @@ def select_agent_command(
     from racing.evaluation.rollout import EpisodeCap
     from racing.perception.checkpoint import PerceptionCheckpointError
 
-    if rays not in ("true", "oracle"):
-        _fail(f"--rays: {rays!r} is not true or oracle")
     make_driver = SonarAgent.load if rays == "true" else load_pixel_pipeline_driver
     try:
         sources = parse_tracks(tracks)
@@ -463,7 +467,7 @@ def sweep(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the trials as they finish."),
     rays: str = typer.Option("true", "--rays", help="true: train and score on the sonar; oracle: train on the "
                              "Oracle's rays (as train-agent --rays oracle) and score driving from pixels (as "
-                             "select-agent --rays oracle), for the pixel pipeline's agent."),
+                             "select-agent --rays oracle), for the pixel pipeline's agent.", callback=_rays),
     resume: Path = typer.Option(None, "--resume", help="Every seed fine-tunes this checkpoint to the recipe's "
                                                        "total steps (as train-agent --resume)."),
 ) -> None:
@@ -475,8 +479,6 @@ def sweep(
     from racing.coupling.oracle_training import PIXEL_SWEEP
     from racing.perception.checkpoint import PerceptionCheckpointError
 
-    if rays not in ("true", "oracle"):
-        _fail(f"--rays: {rays!r} is not true or oracle")
     try:
         agent_config, sweep_rule = AgentConfig.from_toml(config), SweepRule.from_toml(rule)
         seed_list = parse_seeds(seeds)
@@ -644,7 +646,7 @@ def telemetry(
     ctx: typer.Context,
     driver: str = typer.Option("sonar", "--driver", help=f"Who drives, comma-separated: {', '.join(DRIVERS)}."),
     agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for sonar and pixels (as for evaluate)."),
-    perception: Path = typer.Option(None, "--perception", help="pixels: a segmenter or ray CNN checkpoint instead of the shipped segmenter."),
+    perception: Path = typer.Option(None, "--perception", help=PERCEPTION_HELP),
     weighting: str = typer.Option(None, "--weighting", help="pixels: the shipped CNN of this loss weighting "
                                                             "(uniform, heuristic, gradient; comma-separated or all)."),
     tracks: str = typer.Option(None, "--tracks", help="Tracks as for evaluate: names, files, split:NAME, all."),
@@ -691,7 +693,7 @@ def telemetry_compare(
     max_seconds: float = typer.Option(1200.0, "--max-seconds", min=1.0, help="Episode cap in simulated seconds.",
                                       callback=_finite),
     agent: Path = typer.Option(None, "--agent", help="An agent checkpoint for sonar and pixels (as for evaluate)."),
-    perception: Path = typer.Option(None, "--perception", help="pixels: a segmenter or ray CNN checkpoint instead of the shipped segmenter."),
+    perception: Path = typer.Option(None, "--perception", help=PERCEPTION_HELP),
 ) -> None:
     """Overlay two drivers on one track: their lines on the map, speed and pedals against distance,
     and the time B is behind A; sonar against pixels, or two checkpoints."""

@@ -36,4 +36,3 @@ def train_on_oracle_rays(config: AgentConfig, out_dir: str | Path, resume: str |
 PIXEL_SWEEP = SweepDriving("oracle", train_on_oracle_rays, load_pixel_pipeline_driver)
 """``racing sweep --rays oracle``: seeds trained on the Oracle's rays, their checkpoints scored
 driving from pixels, as the pixel pipeline will drive them."""
-

@@ -78,4 +78,3 @@ def load_pixel_pipeline_driver(agent_path: str | Path) -> OracleDriver:
     """An agent checkpoint driving as the pixel pipeline does: on the Oracle's rays from the
     shipped segmenter's map (``select-agent --rays oracle`` scores checkpoints so)."""
     return load_pixel_driver(agent_path, PIXEL_PIPELINE_PERCEPTION)
-

@@ -105,8 +105,8 @@ def fused_for_inference(model: nn.Module) -> nn.Module:
     """A copy of ``model`` for driving: in eval mode, every convolution followed by batch norm in
     a Sequential folded into one convolution with the norm's running statistics. The outputs
     agree to float rounding (1.6e-5 at most on the shipped segmenter's logits) and a batch-1
-    forward on one CPU thread ran about 40% faster (5.3 against 8.9 ms, SegNet), since batch norm is a pass over the activations of its own. Not for training: the
-    norms are gone."""
+    forward on one CPU thread ran about 40% faster (5.3 against 8.9 ms, SegNet), since batch
+    norm is a pass over the activations of its own. Not for training: the norms are gone."""
     from copy import deepcopy
 
     from torch.nn.utils.fusion import fuse_conv_bn_eval

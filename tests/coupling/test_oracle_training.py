@@ -86,4 +86,3 @@ def test_a_sweep_for_pixels_fine_tunes_on_the_oracles_rays_and_scores_from_pixel
     assert (out / "winner.zip").is_file()
     with pytest.raises(SweepError, match="different --rays"):
         run_sweep(config, [1], rule, out, progress=False, resume=start)  # the same directory, on the true sonar
-
