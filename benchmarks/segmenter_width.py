@@ -18,8 +18,8 @@ import torch
 
 from racing.bench import pinned_to_one_core
 from racing.perception.evaluate import bench_segmenter
-from racing.perception.model import fused_for_inference
-from racing.perception.segmentation import SegNet, SegNetConfig
+from racing.perception.sonarnet.model import fused_for_inference
+from racing.perception.segmentation.model import SegNet, SegNetConfig
 
 WIDTHS = (  # (encoder channels, bottleneck channels): the shipped width first
     ((16, 32, 64, 128), 256),

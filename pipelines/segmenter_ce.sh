@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Recipe of models/segmenter-ce: SegNet (racing/perception/segmentation.py) trained with per-pixel
+# Recipe of models/segmenter-ce: SegNet (racing/perception/segmentation/model.py) trained with per-pixel
 # cross-entropy on the masks of pipelines/perception.sh's dataset (30k/3k/3k frames). For the
 # 2 shared CPU cores it was made on, it learns from a seeded random 12,000 of the 30,000 train
 # frames, in batches of 16: 3 epochs at a peak learning rate of 1e-3 (runs/segmenter-ce-pretrain,

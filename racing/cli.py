@@ -423,7 +423,7 @@ def select_agent_command(
     from racing.atomic import atomic_write_text
     from racing.coupling.pixel_driver import load_pixel_pipeline_driver
     from racing.evaluation.rollout import EpisodeCap
-    from racing.perception.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
 
     make_driver = SonarAgent.load if rays == "true" else load_pixel_pipeline_driver
     try:
@@ -477,7 +477,7 @@ def sweep(
     from racing.agents.sweep import TRUE_SONAR, SweepError, SweepRule, parse_seeds, run_sweep, summary
     from racing.agents.train import TrainingDiverged
     from racing.coupling.oracle_training import PIXEL_SWEEP
-    from racing.perception.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
 
     try:
         agent_config, sweep_rule = AgentConfig.from_toml(config), SweepRule.from_toml(rule)
@@ -509,8 +509,8 @@ def _driver_factories(drivers: str, agent: Path | None, perception: Path | None,
     from racing.coupling.oracle_driver import OracleDriver, shipped_segmenter
     from racing.coupling.pixel_driver import (PIXEL_PIPELINE_AGENT, PIXEL_PIPELINE_PERCEPTION, RAY_CNN_AGENT,
                                               PixelDriver, load_pixel_driver)
-    from racing.perception.checkpoint import shipped_perception
-    from racing.perception.weighting import WEIGHTINGS
+    from racing.perception.common.checkpoint import shipped_perception
+    from racing.perception.common.weighting import WEIGHTINGS
 
     names = [d.strip() for d in drivers.split(",") if d.strip()]
     unknown = [d for d in names if d not in DRIVERS]
@@ -590,7 +590,7 @@ def evaluate(
     from racing.evaluation.rollout import EpisodeCap
     from racing.evaluation.rollout import evaluate as run_evaluation
     from racing.evaluation.video import record_video
-    from racing.perception.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
 
     factories = _driver_factories(driver, agent, perception, weighting, segmenter)
     try:
@@ -636,7 +636,7 @@ app.add_typer(telemetry_app, name="telemetry")
 def _telemetry_errors() -> tuple:
     from racing.agents.checkpoint import CheckpointError
     from racing.evaluation.telemetry import TelemetryError
-    from racing.perception.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
 
     return TrackError, CheckpointError, PerceptionCheckpointError, TelemetryError
 
@@ -773,10 +773,10 @@ def collect(
     from racing.agents.checkpoint import CheckpointError
     from racing.agents.policy import SonarAgent
     from racing.coupling.pixel_driver import RAY_CNN_AGENT
-    from racing.perception.collect import CollectConfig
-    from racing.perception.checkpoint import PerceptionCheckpointError
-    from racing.perception.collect import collect as run_collect
-    from racing.perception.dataset import DatasetError
+    from racing.perception.common.collect import CollectConfig
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.collect import collect as run_collect
+    from racing.perception.common.dataset import DatasetError
 
     agent_path = agent or RAY_CNN_AGENT
     try:
@@ -812,7 +812,7 @@ def plot_weightings_command(
     split: str = typer.Option("train", "--split", help="Whose gradients to draw."),
 ) -> None:
     """Draw the uniform, heuristic and gradient loss weightings over the ray angles (the paper's Fig. 4)."""
-    from racing.perception.dataset import DatasetError, load_split
+    from racing.perception.common.dataset import DatasetError, load_split
     from racing.perception.plots import plot_weightings
 
     try:
@@ -853,9 +853,9 @@ def train_perception_command(
 ) -> None:
     """Train the SonarNet CNN (3 frames → 19 rays), or with --task a SegNet segmenter; keeps the
     best-on-dev checkpoint and draws the figures."""
-    from racing.perception.checkpoint import PerceptionCheckpointError
-    from racing.perception.dataset import DatasetError
-    from racing.perception.train import PerceptionTrainConfig, TrainingDiverged, train_perception
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.dataset import DatasetError
+    from racing.perception.sonarnet.train import PerceptionTrainConfig, TrainingDiverged, train_perception
 
     if task != "rays":
         return _train_segmenter(data, init, out, task, loss or "ce", ground_matrix, weighting, epochs, batch_size,
@@ -883,14 +883,14 @@ def train_perception_command(
 
 def _train_segmenter(data, init, out, task, loss, ground_matrix, weighting, epochs, batch_size, learning_rate, seed,
                      threads, progress, max_train_frames, rounds, rl_steps) -> None:
-    """train-perception --task segmentation|joint (racing.perception.train_segmentation)."""
+    """train-perception --task segmentation|joint (racing.perception.segmentation.train)."""
     from dataclasses import replace as dc_replace
 
-    from racing.perception.checkpoint import PerceptionCheckpointError
-    from racing.perception.dataset import DatasetError
-    from racing.perception.train import TrainingDiverged
-    from racing.perception.train_segmentation import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
-    from racing.perception.wasserstein import GroundMatrixError, load_ground_matrix
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.dataset import DatasetError
+    from racing.perception.sonarnet.train import TrainingDiverged
+    from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
+    from racing.perception.segmentation.wasserstein import GroundMatrixError, load_ground_matrix
 
     try:
         config = SegmenterTrainConfig(task=task, loss=loss, weighting=weighting, epochs=epochs, batch_size=batch_size,
@@ -946,10 +946,10 @@ def evaluate_perception_command(
     import numpy as np
     import torch
 
-    from racing.perception.checkpoint import PerceptionCheckpointError
-    from racing.perception.dataset import DatasetError
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.dataset import DatasetError
     from racing.perception.evaluate import evaluate_perception
-    from racing.perception.segmentation import CLASSES
+    from racing.perception.segmentation.model import CLASSES
     from racing.atomic import atomic_write_text
 
     torch.set_num_threads(threads)
@@ -1016,7 +1016,7 @@ def bench_pixels(
     from racing.coupling.bench import bench_inference, bench_pipeline
     from racing.coupling.oracle_driver import OracleDriver
     from racing.coupling.pixel_driver import PIXEL_PIPELINE_AGENT, RAY_CNN_AGENT, PixelDriver
-    from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
+    from racing.perception.common.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
 
     before_mb = peak_rss_mb()
     perception = perception or shipped_perception(DEFAULT_WEIGHTING)
@@ -1057,9 +1057,9 @@ def _echo_pipeline(label: str, track: str, p) -> None:
 
 def _bench_segmenter_model(path: Path | None):
     """The segmenter bench-pixels times (and its path): ``path``, else the shipped CE one if there."""
-    from racing.perception.checkpoint import SHIPPED_DIR
-    from racing.perception.model import fused_for_inference
-    from racing.perception.segmentation import load_segmenter
+    from racing.perception.common.checkpoint import SHIPPED_DIR
+    from racing.perception.sonarnet.model import fused_for_inference
+    from racing.perception.segmentation.model import load_segmenter
 
     default = SHIPPED_DIR / "segmenter-ce" / "perception.safetensors"
     if path is None and not default.is_file():
@@ -1117,8 +1117,8 @@ def train_coupled_command(
     from racing.agents.learner import AgentUpdateConfig
     from racing.coupling.coupled import CoupledConfig, train_coupled
     from racing.coupling.pixel_driver import RAY_CNN_AGENT
-    from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
-    from racing.perception.learner import PerceptionUpdateConfig
+    from racing.perception.common.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
+    from racing.perception.sonarnet.learner import PerceptionUpdateConfig
 
     torch.set_num_threads(threads)
     try:
@@ -1152,8 +1152,8 @@ def _oracle_config(mode: str, t: float, cut: float, smoothing: float):
     from dataclasses import replace as dc_replace
 
     from racing.configuration import ConfigError
-    from racing.perception.ipm import RayCastConfig
-    from racing.perception.oracle_rays import OracleConfig
+    from racing.perception.oracle.ipm import RayCastConfig
+    from racing.perception.oracle.rays import OracleConfig
 
     try:
         return dc_replace(OracleConfig(), mode=mode, t=t, smoothing_sigma_px=smoothing, rays=RayCastConfig(cut=cut))
@@ -1192,8 +1192,8 @@ def evaluate_oracle_command(
 
     from racing.agents.policy import SonarAgent
     from racing.coupling.pixel_driver import RAY_CNN_AGENT
-    from racing.perception.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
-    from racing.perception.dataset import DatasetError
+    from racing.perception.common.checkpoint import DEFAULT_WEIGHTING, PerceptionCheckpointError, shipped_perception
+    from racing.perception.common.dataset import DatasetError
     from racing.coupling.oracle_eval import format_report, oracle_report
     from racing.atomic import atomic_write_text
 
@@ -1211,7 +1211,7 @@ def evaluate_oracle_command(
         atomic_write_text(json_out, json_module.dumps(report, indent=1) + "\n")
         typer.echo(f"wrote {json_out}")
     if plot is not None:
-        from racing.perception.oracle_plots import plot_oracle_report
+        from racing.perception.oracle.plots import plot_oracle_report
 
         plot_oracle_report(report, plot)
         typer.echo(f"wrote {plot}")
@@ -1239,12 +1239,12 @@ def plot_oracle_command(
 
     from racing.agents.policy import SonarAgent
     from racing.coupling.pixel_driver import RAY_CNN_AGENT
-    from racing.perception.checkpoint import PerceptionCheckpointError
-    from racing.perception.dataset import DatasetError, load_split
-    from racing.perception.ipm import RayCaster
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.dataset import DatasetError, load_split
+    from racing.perception.oracle.ipm import RayCaster
     from racing.coupling.oracle_eval import frame_maps
-    from racing.perception.oracle_plots import plot_oracle_sample
-    from racing.perception.segmentation import load_segmenter
+    from racing.perception.oracle.plots import plot_oracle_sample
+    from racing.perception.segmentation.model import load_segmenter
 
     config = _oracle_config(mode, t, cut, smoothing)
     try:

@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 
 from racing.agents.policy import SHIPPED_AGENT
 from racing.cli import app
-from racing.perception.checkpoint import load_perception, save_perception, shipped_perception
-from racing.perception.dataset import FORMAT, FORMAT_VERSION, shard_arrays_spec, write_manifest, write_shard
+from racing.perception.common.checkpoint import load_perception, save_perception, shipped_perception
+from racing.perception.common.dataset import FORMAT, FORMAT_VERSION, shard_arrays_spec, write_manifest, write_shard
 from racing.sim.sensors import ray_angles
 from tests.conftest import REAL_TRACKS
 

@@ -171,7 +171,7 @@ def test_perception_commands_name_bad_inputs(tmp_path):
 
 def test_train_coupled_smoke_checkpoints_both_sides(tmp_path):
     from racing.agents.policy import SonarAgent
-    from racing.perception.checkpoint import read_perception_metadata
+    from racing.perception.common.checkpoint import read_perception_metadata
 
     out = tmp_path / "coupled"
     result = runner.invoke(app, ["train-coupled", "--out", str(out), "--iterations", "1", "--envs", "2",

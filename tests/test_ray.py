@@ -22,7 +22,7 @@ from racing.agents.policy import SHIPPED_AGENT, SonarAgent
 from racing.agents.sweep import SelectionRule, SweepRule, run_sweep
 from racing.cli import app
 from racing.evaluation.rollout import EpisodeCap, evaluate
-from racing.perception.collect import CollectConfig, collect
+from racing.perception.common.collect import CollectConfig, collect
 
 runner = CliRunner()
 

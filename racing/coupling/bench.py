@@ -15,7 +15,7 @@ from gymnasium.wrappers import TimeLimit
 from racing.bench import ForwardBench, Timed, bench_forward
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
-from racing.perception.model import fused_for_inference
+from racing.perception.sonarnet.model import fused_for_inference
 
 
 def bench_inference(driver: PixelDriver, batch: int, repeats: int, seed: int = 0) -> ForwardBench:
@@ -64,7 +64,7 @@ BATCHES = (1, 64)
 
 def _module_runner(name: str, setup: dict):
     """A function running module ``name`` on a batch of b frames; builds only what that module needs."""
-    from racing.perception.oracle_rays import OracleConfig
+    from racing.perception.oracle.rays import OracleConfig
 
     rng = np.random.default_rng(0)
     config = OracleConfig()
@@ -79,31 +79,31 @@ def _module_runner(name: str, setup: dict):
         turn = iter(range(10**9))
         return lambda b: [camera.capture(*poses[next(turn) % len(poses)]) for _ in range(b)]
     if name == "segmenter":
-        from racing.perception.segmentation import load_segmenter
+        from racing.perception.segmentation.model import load_segmenter
 
         model, x = fused_for_inference(load_segmenter(setup["segmenter"])[0]), frames()  # as it drives
         return lambda b: torch.softmax(model(x[:b]).logits, 1)
     if name == "reduce":
-        from racing.perception.oracle import reduce
+        from racing.perception.oracle.scores import reduce
 
         p = probabilities()
         return lambda b: reduce(p[:b], config.mode, config.t, config.scores)
-    from racing.perception.oracle_rays import score_maps
+    from racing.perception.oracle.rays import score_maps
 
     if name in ("smoothing", "rays", "memory"):
         maps = score_maps(probabilities(), config)
     if name == "smoothing":
-        from racing.perception.oracle import gaussian_kernel, smooth
+        from racing.perception.oracle.scores import gaussian_kernel, smooth
 
         kernel = gaussian_kernel(5, 1.0)
         return lambda b: smooth(maps[:b], kernel, padding="replicate")
     if name == "rays":
-        from racing.perception.ipm import RayCaster
+        from racing.perception.oracle.ipm import RayCaster
 
         caster = RayCaster(setup["camera"], setup["angles"])
         return lambda b: caster.cast(maps[:b])
     if name == "memory":
-        from racing.perception.ipm import GroundMemory
+        from racing.perception.oracle.ipm import GroundMemory
 
         memories = [GroundMemory(setup["camera"], setup["angles"]) for _ in range(64)]
 
@@ -114,7 +114,7 @@ def _module_runner(name: str, setup: dict):
                 memory.cast()
         return step
     if name == "sonarnet":
-        from racing.perception.checkpoint import load_perception
+        from racing.perception.common.checkpoint import load_perception
 
         model, x = fused_for_inference(load_perception(setup["sonarnet"])[0]), frames()  # as it drives
         return lambda b: model(x[:b])

@@ -40,8 +40,8 @@ from racing.envs.track_env import TrackEnv
 from racing.envs.wrappers import FrameStack
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.figures import pyplot, save_figure
-from racing.perception.checkpoint import load_perception, save_perception
-from racing.perception.learner import PerceptionLearner, PerceptionUpdateConfig
+from racing.perception.common.checkpoint import load_perception, save_perception
+from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
 
 
 SHIPPED_COUPLED = Path(__file__).resolve().parents[2] / "models" / "coupled"  # agent.zip + perception.safetensors

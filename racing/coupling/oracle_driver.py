@@ -1,7 +1,7 @@
 """The Oracle as a driver: frames → segmenter → drivability map → rays measured on it → the sonar agent.
 
 ``oracle`` is a pixel driver: its rays come from a segmenter checkpoint's class probabilities
-(:class:`~racing.perception.oracle_rays.OracleRays`). ``oracle-truth`` is a diagnostic, not a
+(:class:`~racing.perception.oracle.rays.OracleRays`). ``oracle-truth`` is a diagnostic, not a
 pixel driver: the same path fed the env's true segmentation (``info["segmentation"]``) as a
 perfect segmenter's one-hot, the upper bound of what rays measured on a map can give.
 """
@@ -17,9 +17,9 @@ from gymnasium import spaces
 
 from racing.agents.policy import SonarAgent
 from racing.envs.wrappers import FrameStack
-from racing.perception.checkpoint import SHIPPED_DIR, PerceptionCheckpointError, load_perception
-from racing.perception.model import fused_for_inference
-from racing.perception.oracle_rays import OracleConfig, OracleRays, score_maps, truth_maps
+from racing.perception.common.checkpoint import SHIPPED_DIR, PerceptionCheckpointError, load_perception
+from racing.perception.sonarnet.model import fused_for_inference
+from racing.perception.oracle.rays import OracleConfig, OracleRays, score_maps, truth_maps
 
 SHIPPED_SEGMENTER = SHIPPED_DIR / "segmenter-ce" / "perception.safetensors"  # the segmentation issue's CE SegNet
 # oracle-truth's: the true one-hot has no noise for smoothing to remove, and smoothing would only
@@ -105,7 +105,7 @@ class OracleDriver:
         ``config`` is given). ``head_path``: a SonarNet for ``out_of_view="head"``."""
         if config is None:
             config = TRUTH_CONFIG if segmenter_path is None else OracleConfig()
-        from racing.perception.segmentation import load_segmenter
+        from racing.perception.segmentation.model import load_segmenter
 
         if segmenter_path is not None and Path(segmenter_path) == SHIPPED_SEGMENTER and not SHIPPED_SEGMENTER.is_file():
             raise PerceptionCheckpointError(f"{SHIPPED_SEGMENTER}: no segmenter has shipped yet; give one with "

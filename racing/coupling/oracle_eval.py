@@ -8,7 +8,7 @@ Two measurements:
   frames. The probabilities are a segmenter checkpoint's, or the true segmentation's one-hot
   (``source="truth"``: the upper bound of the map path, not a pixel result).
 - :func:`score_out_of_view`, in the env: the rays the camera cannot resolve, from each source
-  (:data:`~racing.perception.oracle_rays.OUT_OF_VIEW`), on the same drive. Stored frames are two
+  (:data:`~racing.perception.oracle.rays.OUT_OF_VIEW`), on the same drive. Stored frames are two
   steps apart and carry only the newest frame's mask, so the memory grid, which integrates
   every frame, is measured live: the teacher drives on the true rays and every source sees the
   same frames.
@@ -26,10 +26,10 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from racing.perception.dataset import PerceptionData
-from racing.perception.ipm import RayCaster
-from racing.perception.oracle import DRIVABLE_CUT, drivable_iou
-from racing.perception.oracle_rays import OUT_OF_VIEW, OracleConfig, OracleRays, score_maps, truth_maps
+from racing.perception.common.dataset import PerceptionData
+from racing.perception.oracle.ipm import RayCaster
+from racing.perception.oracle.scores import DRIVABLE_CUT, drivable_iou
+from racing.perception.oracle.rays import OUT_OF_VIEW, OracleConfig, OracleRays, score_maps, truth_maps
 
 SWEEP = tuple(round(float(t), 2) for t in np.arange(0.05, 1.0001, 0.05))
 IN_VIEW_SHARE = 0.5  # an angle is "in view" when the map measures it (it is not open) on at least this share
@@ -161,10 +161,10 @@ def oracle_report(data_dir: str | Path, split: str, config: OracleConfig, camera
     """:func:`score_frames` for the true segmentation (``"truth"``) and, given one, a segmenter
     (``"segmenter"``), beside the SonarNet at ``sonarnet_path``; with ``online_tracks``, also
     :func:`score_out_of_view` (the agent at ``agent_path`` drives)."""
-    from racing.perception.checkpoint import PerceptionCheckpointError, load_perception
-    from racing.perception.dataset import load_split
-    from racing.perception.segmentation import load_segmenter
-    from racing.perception.train import predict
+    from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception
+    from racing.perception.common.dataset import load_split
+    from racing.perception.segmentation.model import load_segmenter
+    from racing.perception.sonarnet.train import predict
 
     data = load_split(data_dir, split)
     sonarnet, metadata = load_perception(sonarnet_path)

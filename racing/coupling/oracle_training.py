@@ -18,7 +18,7 @@ from racing.agents.sweep import SweepDriving
 from racing.agents.train import TrainingResult, train_agent
 from racing.coupling.oracle_driver import OracleSonar
 from racing.coupling.pixel_driver import load_pixel_pipeline_driver
-from racing.perception.oracle_rays import OracleConfig
+from racing.perception.oracle.rays import OracleConfig
 
 
 def oracle_train_env(tracks: list[str], config: AgentConfig, oracle: OracleConfig = OracleConfig()):

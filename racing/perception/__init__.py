@@ -1,1 +1,1 @@
-"""Perception: a CNN from camera frames to the sonar rays, its dataset and its training."""
+"""Perception: camera frames to sonar rays, by a ray CNN (sonarnet) or a segmenter (segmentation) read by the Oracle."""

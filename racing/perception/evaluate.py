@@ -1,7 +1,7 @@
 """``racing evaluate-perception``: a perception checkpoint scored on the stored frames of one split,
 and the segmenter's inference speed for ``racing bench-pixels``.
 
-A segmenter gets the segmentation scores of ``racing.perception.metrics``; any model with a ray
+A segmenter gets the segmentation scores of ``racing.perception.segmentation.metrics``; any model with a ray
 head (SonarNet, a joint SegNet) gets the ray mean absolute error in metres, so a joint model and
 a ray-only CNN are compared on the same frames.
 """
@@ -15,9 +15,9 @@ from typing import Sequence
 import numpy as np
 
 from racing.bench import ForwardBench, bench_forward
-from racing.perception.checkpoint import load_perception, read_perception_metadata
-from racing.perception.dataset import PerceptionData, load_splits
-from racing.perception.segmentation import SegNet, is_segmenter, load_segmenter, predict_segmentation
+from racing.perception.common.checkpoint import load_perception, read_perception_metadata
+from racing.perception.common.dataset import PerceptionData, load_splits
+from racing.perception.segmentation.model import SegNet, is_segmenter, load_segmenter, predict_segmentation
 
 
 @dataclass(frozen=True)
@@ -30,8 +30,8 @@ class Evaluation:
 
 def evaluate_perception(path: str | Path, data_dirs: Sequence[str | Path], split: str,
                         batch_size: int = 128) -> Evaluation:
-    from racing.perception.metrics import confusion_matrix, segmentation_scores
-    from racing.perception.train import predict
+    from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores
+    from racing.perception.sonarnet.train import predict
 
     metadata = read_perception_metadata(path)
     data = load_splits([Path(d) for d in data_dirs], split)
@@ -49,7 +49,7 @@ def evaluate_perception(path: str | Path, data_dirs: Sequence[str | Path], split
         rays = predict(model, data.frames, batch_size)
     if rays is not None:
         if rays.shape[1] != data.sonar.shape[1]:
-            from racing.perception.checkpoint import PerceptionCheckpointError
+            from racing.perception.common.checkpoint import PerceptionCheckpointError
 
             raise PerceptionCheckpointError(f"{path}: predicts {rays.shape[1]} rays; the data has "
                                             f"{data.sonar.shape[1]}")
@@ -58,7 +58,7 @@ def evaluate_perception(path: str | Path, data_dirs: Sequence[str | Path], split
 
 
 def _check_frames(path, config, data: PerceptionData) -> None:
-    from racing.perception.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
 
     expected = (config.n_frames, config.image_px, config.image_px)
     if data.frames.shape[1:] != expected:

@@ -10,7 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from racing.figures import pyplot, save_figure
-from racing.perception.weighting import heuristic_weights, sample_weights
+from racing.perception.common.weighting import heuristic_weights, sample_weights
 
 
 def plot_weightings(angles_deg: Sequence[float], action_grad: np.ndarray, path: str | Path, floor: float = 0.1,
@@ -114,7 +114,7 @@ def plot_ray_errors(angles_deg: Sequence[float], errors_m: dict[str, Sequence[fl
     save_figure(fig, path)
 
 
-# --- segmentation (racing.perception.segmentation) ---------------------------------------------
+# --- segmentation (racing.perception.segmentation.model) ---------------------------------------------
 
 CLASS_COLOURS = ("#9ecae1", "#404040", "#ffd92f", "#e41a1c", "#4daf4a", "#a65628")  # Surface order
 
@@ -131,8 +131,8 @@ def plot_segmentation_sample(frames: np.ndarray, truth: np.ndarray, predicted: n
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
-    from racing.perception.metrics import DRIVABLE, NOT_DRIVABLE
-    from racing.perception.segmentation import CLASSES
+    from racing.perception.segmentation.metrics import DRIVABLE, NOT_DRIVABLE
+    from racing.perception.segmentation.model import CLASSES
 
     classes = tuple(classes or CLASSES)
     plt = pyplot()
@@ -165,7 +165,7 @@ def plot_segmentation_sample(frames: np.ndarray, truth: np.ndarray, predicted: n
 def plot_confusion(confusion: np.ndarray, classes: Sequence[str], path: str | Path, title: str = "") -> None:
     """Left: the row-normalised confusion matrix (truth down, prediction across). Right (the
     paper's Fig. 8 analogue): where the pixels of the not-drivable classes go, log scale."""
-    from racing.perception.metrics import NOT_DRIVABLE
+    from racing.perception.segmentation.metrics import NOT_DRIVABLE
 
     plt = pyplot()
     confusion = np.asarray(confusion, dtype=np.float64)

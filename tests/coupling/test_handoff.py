@@ -11,8 +11,8 @@ from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.coupling.coupled import CoupledConfig, coupled_step
 from racing.coupling.messages import PredictedRays, RaysGradient
 from racing.coupling.pixel_driver import RAY_CNN_AGENT
-from racing.perception.learner import PerceptionLearner, PerceptionUpdateConfig
-from racing.perception.model import SonarNet, SonarNetConfig
+from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
+from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 
 PACKAGE = Path(__file__).resolve().parents[2] / "racing"
 

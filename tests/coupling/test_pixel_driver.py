@@ -10,10 +10,10 @@ from racing.coupling.oracle_driver import OracleDriver
 from racing.coupling.pixel_driver import (PIXEL_PIPELINE_PERCEPTION, RAY_CNN_AGENT, PixelDriver,
                                           load_pixel_driver)
 from racing.evaluation.rollout import EpisodeCap, evaluate
-from racing.perception.checkpoint import PerceptionCheckpointError, load_perception, shipped_perception
-from racing.perception.collect import CollectConfig, collect
-from racing.perception.dataset import load_split
-from racing.perception.train import predict
+from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception, shipped_perception
+from racing.perception.common.collect import CollectConfig, collect
+from racing.perception.common.dataset import load_split
+from racing.perception.sonarnet.train import predict
 
 TEST_ERROR_BOUND_M = 4.0  # mean |error| over rays on these test frames; the shipped CNN measures 2.34 m
 
@@ -59,7 +59,7 @@ def test_a_cnn_for_other_rays_is_refused_with_the_angles_named():
 
 def test_shipped_coupled_pair_records_its_training_and_drives():
     from racing.coupling.coupled import SHIPPED_COUPLED
-    from racing.perception.checkpoint import read_perception_metadata
+    from racing.perception.common.checkpoint import read_perception_metadata
 
     driver = PixelDriver.load(SHIPPED_COUPLED / "agent.zip", SHIPPED_COUPLED / "perception.safetensors")
     agent_record = driver.agent.metadata["coupled"]

@@ -7,7 +7,7 @@ import torch
 from racing.agents.policy import SHIPPED_AGENT, SonarAgent
 from racing.coupling.pixel_driver import RAY_CNN_AGENT, PixelDriver
 from racing.evaluation.rollout import EpisodeCap, make_eval_env
-from racing.perception.checkpoint import shipped_perception
+from racing.perception.common.checkpoint import shipped_perception
 
 
 @pytest.fixture

@@ -19,7 +19,7 @@ from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.evaluation.telemetry import FIELDS, OPTIONAL_FIELDS, TelemetryError, load, record, save
 from racing.evaluation.telemetry_plots import map_figure, plot_end, speed_figure
-from racing.perception.checkpoint import shipped_perception
+from racing.perception.common.checkpoint import shipped_perception
 from racing.sim.world import WorldConfig
 from racing.tracks.catalog import resolve_source
 from tests.conftest import circle_track_dict

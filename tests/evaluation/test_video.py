@@ -9,7 +9,7 @@ from racing.envs.scripted import CentreLineDriver
 from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.evaluation.video import record_video
-from racing.perception.checkpoint import shipped_perception
+from racing.perception.common.checkpoint import shipped_perception
 from tests.conftest import circle_track_dict
 
 

@@ -3,7 +3,7 @@ from functools import partial
 import pytest
 
 from racing.agents.policy import SHIPPED_AGENT, SonarAgent
-from racing.perception.collect import CollectConfig, collect
+from racing.perception.common.collect import CollectConfig, collect
 
 TINY = CollectConfig(train_frames=96, dev_frames=48, test_frames=48, shard_rows=48, procedural_tracks=2,
                      test_tracks=("harbour",), max_episode_steps=150)

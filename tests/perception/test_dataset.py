@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from dataclasses import replace
 
-from racing.perception.collect import CollectConfig
-from racing.perception.dataset import DatasetError, load_split, random_subset, read_manifest, write_manifest, write_shard
+from racing.perception.common.collect import CollectConfig
+from racing.perception.common.dataset import DatasetError, load_split, random_subset, read_manifest, write_manifest, write_shard
 from tests.perception.conftest import TINY, collect_tiny
 
 

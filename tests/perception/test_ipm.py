@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from racing.perception.ipm import (Cast, GroundMemory, RayCaster, first_crossing, ground_to_pixel, pixel_to_ground)
+from racing.perception.oracle.ipm import (Cast, GroundMemory, RayCaster, first_crossing, ground_to_pixel, pixel_to_ground)
 from racing.coupling.oracle_driver import TRUTH_CONFIG
-from racing.perception.oracle_rays import OracleConfig, parallel_edges, score_maps, truth_maps
-from racing.perception.oracle import one_hot
+from racing.perception.oracle.rays import OracleConfig, parallel_edges, score_maps, truth_maps
+from racing.perception.oracle.scores import one_hot
 from racing.sim.client import direct_client
 from racing.sim.sensors import UNIFORM_RAY_ANGLES_DEG, Camera, CameraConfig, Sonar
 from racing.sim.world import Surface, TrackWorld

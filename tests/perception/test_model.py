@@ -3,7 +3,7 @@ import pytest
 import torch
 from torch import nn
 
-from racing.perception.model import SonarNet, SonarNetConfig, count_parameters
+from racing.perception.sonarnet.model import SonarNet, SonarNetConfig, count_parameters
 
 
 def test_shape_range_and_size():
@@ -38,8 +38,8 @@ def test_leaky_relu_everywhere():
 
 @pytest.mark.parametrize("architecture", ["sonarnet", "segnet"])
 def test_batch_norm_folds_into_the_convolutions_without_changing_the_outputs(architecture):
-    from racing.perception.model import fused_for_inference
-    from racing.perception.segmentation import SegNet
+    from racing.perception.sonarnet.model import fused_for_inference
+    from racing.perception.segmentation.model import SegNet
 
     torch.manual_seed(0)
     model = SonarNet() if architecture == "sonarnet" else SegNet()

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from racing.configuration import ConfigError
-from racing.perception.oracle import (DrivabilityScores, drivable_iou, gaussian_kernel, one_hot, reduce,
+from racing.perception.oracle.scores import (DrivabilityScores, drivable_iou, gaussian_kernel, one_hot, reduce,
                                       smooth)
 from racing.sim.world import Surface
 

@@ -10,8 +10,8 @@ from racing.agents.policy import SonarAgent
 from racing.cli import app
 from racing.coupling.bench import module_bench, module_setup
 from racing.coupling.pixel_driver import RAY_CNN_AGENT
-from racing.perception.checkpoint import shipped_perception
-from racing.perception.collect import CollectConfig, collect
+from racing.perception.common.checkpoint import shipped_perception
+from racing.perception.common.collect import CollectConfig, collect
 
 runner = CliRunner()
 

@@ -8,12 +8,12 @@ import torch
 from typer.testing import CliRunner
 
 from racing.cli import app
-from racing.perception.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
-from racing.perception.dataset import load_split
+from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
+from racing.perception.common.dataset import load_split
 from racing.perception.evaluate import evaluate_perception
-from racing.perception.segmentation import CLASSES, SegNet, SegNetConfig, load_segmenter, predict_segmentation
-from racing.perception.train_segmentation import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
-from racing.perception.wasserstein import load_ground_matrix
+from racing.perception.segmentation.model import CLASSES, SegNet, SegNetConfig, load_segmenter, predict_segmentation
+from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
+from racing.perception.segmentation.wasserstein import load_ground_matrix
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = SegNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64)
@@ -188,7 +188,7 @@ def test_bad_segmenter_options_fail_in_one_line(tmp_path, args, message):
 
 
 def test_the_actor_critic_trains_the_shared_trunk_but_not_its_batch_norm_statistics():
-    from racing.perception.ground_learning import train_actor_critic
+    from racing.perception.segmentation.ground_learning import train_actor_critic
 
     torch.manual_seed(0)
     model = SegNet(SMALL)

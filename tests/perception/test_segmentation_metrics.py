@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from racing.perception.metrics import confusion_matrix, segmentation_scores, severe_error_rate
-from racing.perception.segmentation import CLASSES
+from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores, severe_error_rate
+from racing.perception.segmentation.model import CLASSES
 
 SKY, ROAD, MARKING, KERB, GRASS, BARRIER = range(6)
 

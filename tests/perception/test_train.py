@@ -5,11 +5,11 @@ import pytest
 import torch
 from safetensors.torch import safe_open, save_file
 
-from racing.perception.checkpoint import (PerceptionCheckpointError, load_perception, read_perception_metadata,
+from racing.perception.common.checkpoint import (PerceptionCheckpointError, load_perception, read_perception_metadata,
                                           save_perception)
-from racing.perception.dataset import load_split
-from racing.perception.model import SonarNet, SonarNetConfig
-from racing.perception.train import PerceptionTrainConfig, TrainingDiverged, predict, train_perception
+from racing.perception.common.dataset import load_split
+from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
+from racing.perception.sonarnet.train import PerceptionTrainConfig, TrainingDiverged, predict, train_perception
 
 SMALL = SonarNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64)
 

@@ -5,8 +5,8 @@ import pytest
 import torch
 from scipy.optimize import linprog
 
-from racing.perception.segmentation import CLASSES
-from racing.perception.wasserstein import (GroundMatrixError, kappa_schedule, load_ground_matrix, normalise_ground,
+from racing.perception.segmentation.model import CLASSES
+from racing.perception.segmentation.wasserstein import (GroundMatrixError, kappa_schedule, load_ground_matrix, normalise_ground,
                                            update_ground, wasserstein_loss)
 
 N = len(CLASSES)

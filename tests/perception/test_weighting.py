@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from racing.perception.weighting import heuristic_weights, sample_weights
+from racing.perception.common.weighting import heuristic_weights, sample_weights
 from racing.sim.sensors import ray_angles
 
 ANGLES = ray_angles("uniform")

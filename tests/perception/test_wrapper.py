@@ -2,8 +2,8 @@ import numpy as np
 import torch
 
 from racing.envs.track_env import TrackEnv
-from racing.perception.model import SonarNet
-from racing.perception.wrapper import PerceivedSonar
+from racing.perception.sonarnet.model import SonarNet
+from racing.perception.sonarnet.wrapper import PerceivedSonar
 
 
 def test_the_agent_sees_predicted_rays_and_measured_speed():

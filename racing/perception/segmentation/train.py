@@ -8,10 +8,10 @@ written as ``perception.safetensors``. The best weights are then scored on test,
 figures drawn.
 
 Losses: ``ce`` (cross-entropy per pixel); ``wasserstein`` (the closed-form expected ground
-distance under a hand-set D, ``racing.perception.wasserstein``), which the paper fine-tunes
+distance under a hand-set D, ``racing.perception.segmentation.wasserstein``), which the paper fine-tunes
 from a CE model (``init``); ``wasserstein-learned``: rounds of (B) D from the segmenter's class
 feature distances, then (A) an actor-critic driver on the segmenter's bottleneck
-(``racing.perception.ground_learning``) and segmenter epochs under that D. In the joint task a
+(``racing.perception.segmentation.ground_learning``) and segmenter epochs under that D. In the joint task a
 SonarNet ray head shares the trunk and adds ``ray_weight`` × its weighted L2 loss.
 """
 
@@ -30,17 +30,17 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from racing.atomic import atomic_write_text
-from racing.perception.checkpoint import save_perception
-from racing.perception.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
-from racing.perception.metrics import confusion_matrix, segmentation_scores
-from racing.perception.model import count_parameters
-from racing.perception.segmentation import (ARCHITECTURE, CLASSES, SegNet, SegNetConfig, load_segmenter,
+from racing.perception.common.checkpoint import save_perception
+from racing.perception.common.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
+from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores
+from racing.perception.sonarnet.model import count_parameters
+from racing.perception.segmentation.model import (ARCHITECTURE, CLASSES, SegNet, SegNetConfig, load_segmenter,
                                             predict_segmentation)
-from racing.perception.train import TrainingDiverged
-from racing.perception.wasserstein import (ClassCentres, GroundMatrix, feature_distances, kappa_schedule,
+from racing.perception.sonarnet.train import TrainingDiverged
+from racing.perception.segmentation.wasserstein import (ClassCentres, GroundMatrix, feature_distances, kappa_schedule,
                                            normalised_activations, uniform_ground_matrix, update_ground,
                                            wasserstein_loss)
-from racing.perception.weighting import WEIGHTINGS, mean_steer_sensitivity, sample_weights
+from racing.perception.common.weighting import WEIGHTINGS, mean_steer_sensitivity, sample_weights
 
 TASKS = ("segmentation", "joint")
 LOSSES = ("ce", "wasserstein", "wasserstein-learned")
@@ -81,7 +81,7 @@ class SegmenterTrainConfig:
     torch_threads: int = 2
     eval_batch_size: int = 128
     max_range_m: float = 200.0
-    weighting: str = "gradient"  # joint: the ray loss weighting (racing.perception.weighting)
+    weighting: str = "gradient"  # joint: the ray loss weighting (racing.perception.common.weighting)
     gradient_floor: float = 0.1
     ray_weight: float = 100.0  # joint: the ray L2 (~1e-3) times this is on the scale of the CE (~0.1)
     learned: LearnedGroundConfig = field(default_factory=LearnedGroundConfig)
@@ -139,7 +139,7 @@ class SegmentationLoss:
 
 def score_segmenter(model: SegNet, data: PerceptionData, max_range_m: float, loss: SegmentationLoss | None = None,
                     ray_weights: np.ndarray | None = None, batch_size: int = 128) -> dict:
-    """Segmentation scores (``racing.perception.metrics``), the pixel loss, and ray errors in metres."""
+    """Segmentation scores (``racing.perception.segmentation.metrics``), the pixel loss, and ray errors in metres."""
     model.eval()
     confusion = np.zeros((len(CLASSES), len(CLASSES)), np.int64)
     pixel_loss, ray_abs, ray_sq, ray_loss = 0.0, None, 0.0, 0.0
@@ -288,7 +288,7 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
             log(f"round {round_index + 1}/{rounds}: κ {kappa:.2f}, D =\n" + _format_matrix(matrix))
             # (A): D fixed, the actor-critic on the bottleneck (it trains the shared trunk), then the segmenter
             if config.learned.rl_steps:
-                from racing.perception.ground_learning import train_actor_critic
+                from racing.perception.segmentation.ground_learning import train_actor_critic
 
                 rl = train_actor_critic(model, config.learned, seed=config.seed + round_index,
                                         threads=config.torch_threads)

@@ -21,16 +21,16 @@ import torch
 from tqdm import tqdm
 
 from racing.atomic import atomic_write_text
-from racing.perception.checkpoint import load_perception, save_perception
-from racing.perception.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
-from racing.perception.model import SonarNet, SonarNetConfig, count_parameters
+from racing.perception.common.checkpoint import load_perception, save_perception
+from racing.perception.common.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
+from racing.perception.sonarnet.model import SonarNet, SonarNetConfig, count_parameters
 from racing.perception.plots import plot_loss_curves, plot_ray_errors, plot_sample
-from racing.perception.weighting import WEIGHTINGS, STEER, mean_steer_sensitivity, sample_weights
+from racing.perception.common.weighting import WEIGHTINGS, STEER, mean_steer_sensitivity, sample_weights
 
 
 @dataclass(frozen=True)
 class PerceptionTrainConfig:
-    weighting: str = "gradient"  # uniform, heuristic or gradient (see racing.perception.weighting)
+    weighting: str = "gradient"  # uniform, heuristic or gradient (see racing.perception.common.weighting)
     epochs: int = 10
     batch_size: int = 64
     learning_rate: float = 1e-3  # peak; cosine-annealed to 0 over the run

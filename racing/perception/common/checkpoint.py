@@ -18,11 +18,11 @@ from safetensors.torch import load_file, save_file, safe_open
 
 import racing
 from racing.atomic import atomic_path
-from racing.perception.model import SonarNet, SonarNetConfig
+from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 
 FORMAT = "racing-perception"
 FORMAT_VERSION = 1
-SHIPPED_DIR = Path(__file__).resolve().parents[2] / "models"
+SHIPPED_DIR = Path(__file__).resolve().parents[3] / "models"
 DEFAULT_WEIGHTING = "gradient"  # the shipped CNN the pixel pipeline uses unless told otherwise
 
 
@@ -75,7 +75,7 @@ def load_perception(path: str | Path) -> tuple[SonarNet, dict]:
     metadata = read_perception_metadata(path)
     if metadata.get("architecture", "sonarnet") != "sonarnet":
         raise PerceptionCheckpointError(f"{path}: a {metadata['architecture']} segmenter checkpoint, not a ray CNN "
-                                        "(SonarNet); racing.perception.segmentation.load_segmenter reads it")
+                                        "(SonarNet); racing.perception.segmentation.model.load_segmenter reads it")
     try:
         model = SonarNet(SonarNetConfig.from_dict(metadata["model"]))
     except (KeyError, TypeError, ValueError, RuntimeError) as err:

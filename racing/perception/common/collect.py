@@ -36,10 +36,10 @@ from racing.envs.wrappers import FrameStack
 from racing.sim.sensors import ray_angles
 from racing.tracks.catalog import procedural_source, resolve_track
 from racing.tracks.generator import STYLE_NAMES
-from racing.perception.checkpoint import load_perception
-from racing.perception.dataset import (FORMAT, FORMAT_VERSION, SPLITS, DatasetError, read_manifest, read_shard,
+from racing.perception.common.checkpoint import load_perception
+from racing.perception.common.dataset import (FORMAT, FORMAT_VERSION, SPLITS, DatasetError, read_manifest, read_shard,
                                        shard_arrays_spec, write_manifest, write_shard)
-from racing.perception.model import SonarNet
+from racing.perception.sonarnet.model import SonarNet
 
 
 class Teacher(Protocol):

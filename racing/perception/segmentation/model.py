@@ -1,6 +1,6 @@
 """SegNet: SonarNet's encoder with SegNet's full decoder, per-pixel surface classes (and optionally rays).
 
-SonarNet (``racing.perception.model``) unpools only twice, to 16×16, because its head is dense.
+SonarNet (``racing.perception.sonarnet.model``) unpools only twice, to 16×16, because its head is dense.
 Here the decoder runs every stage back to 64×64, each time unpooling with the indices of the
 matching encoder pool, so class boundaries land on the pixels the encoder found them at; a
 1×1 convolution gives one score per class per pixel. The encoder and bottleneck are built
@@ -8,7 +8,7 @@ exactly as SonarNet's, so a ray head (``n_rays > 0``, the *joint* task) can bran
 the first two decoder stages, where SonarNet's head sits: the joint model's ray path is
 SonarNet's architecture, which keeps the comparison of ray errors fair.
 
-Checkpoints are perception checkpoints (``racing.perception.checkpoint``) whose header says
+Checkpoints are perception checkpoints (``racing.perception.common.checkpoint``) whose header says
 ``"architecture": "segnet"``; :func:`load_segmenter` rebuilds them, weights only.
 """
 
@@ -24,8 +24,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file
 from torch import nn
 
-from racing.perception.checkpoint import PerceptionCheckpointError, read_perception_metadata
-from racing.perception.model import _conv
+from racing.perception.common.checkpoint import PerceptionCheckpointError, read_perception_metadata
+from racing.perception.sonarnet.model import _conv
 from racing.sim.world import Surface
 
 ARCHITECTURE = "segnet"

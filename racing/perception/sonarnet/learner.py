@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from racing.perception.model import SonarNet
+from racing.perception.sonarnet.model import SonarNet
 
 
 @dataclass(frozen=True)

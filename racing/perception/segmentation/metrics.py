@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from racing.perception.segmentation import CLASSES
+from racing.perception.segmentation.model import CLASSES
 
 NOT_DRIVABLE = ("grass", "barrier")
 DRIVABLE = ("road", "marking", "kerb")

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from racing.perception.segmentation import CLASSES
+from racing.perception.segmentation.model import CLASSES
 
 KAPPA_START = 10.0  # the paper's κ at the first round; it falls linearly to 0 at the last
 

@@ -3,13 +3,13 @@
 :class:`OracleRays` is the whole perception path of the ``oracle`` driver, with no ray
 regression: a segmenter's class probabilities (or the true segmentation, as a perfect
 segmenter's one-hot, for the ``oracle-truth`` diagnostic) are reduced to a drivability map
-(:mod:`racing.perception.oracle`), optionally smoothed, and the sonar rays are measured on it
-by inverse perspective mapping (:mod:`racing.perception.ipm`). The rays the camera cannot
+(:mod:`racing.perception.oracle.scores`), optionally smoothed, and the sonar rays are measured on it
+by inverse perspective mapping (:mod:`racing.perception.oracle.ipm`). The rays the camera cannot
 resolve (``open``: they leave the view by a side before meeting an edge, and the sideways
 ones never enter it) come from one of three sources, :data:`OUT_OF_VIEW`:
 
 - ``"memory"``: the bird's-eye grid of earlier frames carried along by the car's own motion
-  (:class:`~racing.perception.ipm.GroundMemory`); where it knows nothing yet (the first
+  (:class:`~racing.perception.oracle.ipm.GroundMemory`); where it knows nothing yet (the first
   metres from rest), the parallel-edge guess below;
 - ``"head"``: a SonarNet ray CNN's prediction from the same frames;
 - ``"parallel"``: the edge taken as parallel to the car's heading, at the lateral distance
@@ -28,8 +28,8 @@ import numpy as np
 import torch
 
 from racing.configuration import check_fields, require
-from racing.perception.ipm import Cast, GroundMemory, GroundMemoryConfig, RayCaster, RayCastConfig
-from racing.perception.oracle import MODES, DrivabilityScores, gaussian_kernel, reduce, smooth
+from racing.perception.oracle.ipm import Cast, GroundMemory, GroundMemoryConfig, RayCaster, RayCastConfig
+from racing.perception.oracle.scores import MODES, DrivabilityScores, gaussian_kernel, reduce, smooth
 from racing.sim.sensors import CameraConfig
 
 OUT_OF_VIEW = ("memory", "head", "parallel")

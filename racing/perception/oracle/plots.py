@@ -9,7 +9,7 @@ from typing import Sequence
 import numpy as np
 
 from racing.figures import pyplot, save_figure
-from racing.perception.ipm import birds_eye
+from racing.perception.oracle.ipm import birds_eye
 from racing.perception.plots import CLASS_COLOURS
 
 

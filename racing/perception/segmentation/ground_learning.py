@@ -33,7 +33,7 @@ from torch import nn
 from racing.envs.starts import StartConfig
 from racing.envs.track_env import TrackEnv, TrackEnvConfig
 from racing.envs.wrappers import FrameStack
-from racing.perception.segmentation import SegNet
+from racing.perception.segmentation.model import SegNet
 
 
 class _Trunk(nn.Module):

@@ -7,7 +7,7 @@ import torch
 from gymnasium import spaces
 
 from racing.envs.wrappers import FrameStack
-from racing.perception.model import SonarNet
+from racing.perception.sonarnet.model import SonarNet
 
 
 class PerceivedSonar(gym.Wrapper):

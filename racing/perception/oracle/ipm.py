@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from racing.configuration import check_fields, positive, require
-from racing.perception.oracle import DRIVABLE_CUT
+from racing.perception.oracle.scores import DRIVABLE_CUT
 from racing.sim.sensors import CameraConfig, ground_rows
 
 MIN_RANGE_M = 0.05  # the first sample along each ray

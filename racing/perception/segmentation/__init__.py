@@ -1,0 +1,1 @@
+"""The segmenter: SegNet per-pixel surface classes, with cross-entropy or severity-aware Wasserstein losses."""
