@@ -25,7 +25,8 @@ from pathlib import Path
 
 import torch
 
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.agents.policy import SonarAgent
+from racing.shipped import SONAR_AGENT
 from racing.evaluation import telemetry
 from racing.evaluation.reference import reference_lap
 from racing.evaluation.rollout import EpisodeCap, episode_seed, make_eval_env, run_episode
@@ -68,7 +69,7 @@ def main() -> None:
     parser.add_argument("--max-laps", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    agent = SonarAgent.load(SHIPPED_AGENT)
+    agent = SonarAgent.load(SONAR_AGENT)
     cap = EpisodeCap(max_laps=args.max_laps)
     tracks = args.tracks.split(",")
     times = {(track, way): [] for track in tracks for way in ("bare", "evaluate", "telemetry")}

@@ -16,7 +16,7 @@ import argparse
 
 import torch
 
-from racing.bench import pinned_to_one_core
+from racing.timing import pinned_to_one_core
 from racing.perception.evaluate import bench_segmenter
 from racing.perception.sonarnet.model import fused_for_inference
 from racing.perception.segmentation.model import SegNet, SegNetConfig

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 import types
 import typing
+from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
 T = TypeVar("T")
@@ -152,3 +154,26 @@ def from_dict(cls: type[T], values: Mapping, prefix: str = "") -> T:
 def to_dict(instance) -> dict:
     """The nested dict :func:`from_dict` reads back (tuples become lists in JSON and TOML)."""
     return dataclasses.asdict(instance)
+
+
+def read_toml(path: str | Path) -> dict:
+    """The tables of a TOML config file; a :class:`ConfigError` keyed by the path says why not."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(str(path), "no such config file") from None
+    except IsADirectoryError:
+        raise ConfigError(str(path), "is a directory, not a config file") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(str(path), f"not valid TOML: {err}") from None
+
+
+def from_toml(cls: type[T], path: str | Path, table: str | None = None) -> T:
+    """``cls`` from a TOML file: its ``table`` if the file has one, else the whole file; every
+    error names the file and the key path."""
+    values = read_toml(path)
+    try:
+        return from_dict(cls, values.get(table, values) if table is not None else values)
+    except ConfigError as err:
+        raise err.under(f"{path}: ") from None

@@ -7,15 +7,18 @@ traceback or anything besides that line.
 import json
 import math
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from racing.agents.policy import SHIPPED_AGENT
+from racing.shipped import SONAR_AGENT
 from racing.cli import app
-from racing.perception.common.checkpoint import load_perception, save_perception, shipped_perception
+from racing.coupling.drivers import SONAR_SOURCES
+from racing.perception.common.checkpoint import load_perception, save_perception
+from racing.shipped import ray_cnn
 from racing.perception.common.dataset import FORMAT, FORMAT_VERSION, shard_arrays_spec, write_manifest, write_shard
 from racing.sim.sensors import ray_angles
 from tests.conftest import REAL_TRACKS
@@ -27,7 +30,7 @@ def agent_with(directory: Path, name: str, change=None, policy: bytes | None = N
     """The shipped agent with ``change`` applied to its racing.json (or the document it returns),
     or with ``policy`` as its policy.pth."""
     path = directory / f"{name}.zip"
-    with zipfile.ZipFile(SHIPPED_AGENT) as source, zipfile.ZipFile(path, "w") as archive:
+    with zipfile.ZipFile(SONAR_AGENT) as source, zipfile.ZipFile(path, "w") as archive:
         for entry in source.namelist():
             content = source.read(entry)
             if entry == "racing.json" and change is not None:
@@ -87,7 +90,7 @@ def inputs(tmp_path_factory) -> dict[str, str]:
     }
     paths = {name: str(agent_with(d, name, change)) for name, change in agents.items()}
     paths["garbage_pth"] = str(agent_with(d, "garbage_pth", policy=b"\x80\x04garbage"))
-    model, metadata = load_perception(shipped_perception())
+    model, metadata = load_perception(ray_cnn())
     header = {k: v for k, v in metadata.items() if k not in ("format", "format_version", "racing_version", "model")}
     short = d / "short.safetensors"
     save_perception(short, model, {**header, "ray_angles_deg": metadata["ray_angles_deg"][:-1]})
@@ -115,8 +118,8 @@ CASES = [
     (["evaluate", "--json", "{dir}"], "{dir}", "is a directory"),
     (["evaluate", "--plot", "{file}/p.png"], "{file}/p.png", "is a file"),
     (["evaluate", "--video", "{dir}"], "{dir}", "is a directory"),
-    (["select-agent", str(SHIPPED_AGENT), "--tracks", "meadow", "--out", "{dir}"], "{dir}", "is a directory"),
-    (["select-agent", str(SHIPPED_AGENT), "--tracks", "meadow", "--json", "{file}/s.json"], "{file}/s.json",
+    (["select-agent", str(SONAR_AGENT), "--tracks", "meadow", "--out", "{dir}"], "{dir}", "is a directory"),
+    (["select-agent", str(SONAR_AGENT), "--tracks", "meadow", "--json", "{file}/s.json"], "{file}/s.json",
      "is a file"),
     (["collect", "--out", "{file}"], "{file}", "is a file"),
     (["plot-weightings", "--out", "{dir}"], "{dir}", "is a directory"),
@@ -125,11 +128,12 @@ CASES = [
     # seeds, non-finite numbers, splits and tracks
     (["evaluate", "--seed", "-1"], "--seed", "must be at least 0, not -1"),
     (["train-agent", "--seed", "-1"], "--seed", "must be at least 0"),
-    (["train-agent", "--rays", "sonar"], "--rays", "is not true or oracle"),
-    (["select-agent", "{file}", "--tracks", "meadow", "--rays", "sonar"], "--rays", "is not true or oracle"),
-    (["sweep", "--config", "{file}", "--seeds", "1", "--rule", "{file}", "--out", "{dir}/sweep", "--rays", "sonar"],
-     "--rays", "is not true or oracle"),
-    (["select-agent", str(SHIPPED_AGENT), "--tracks", "meadow", "--seed", "-3"], "--seed", "must be at least 0"),
+    (["train-agent", "--sonar-source", "sonar"], "--sonar-source", "is not true or oracle"),
+    (["select-agent", "{file}", "--tracks", "meadow", "--sonar-source", "sonar"], "--sonar-source",
+     "is not true or oracle"),
+    (["sweep", "--config", "{file}", "--seeds", "1", "--rule", "{file}", "--out", "{dir}/sweep", "--sonar-source",
+      "sonar"], "--sonar-source", "is not true or oracle"),
+    (["select-agent", str(SONAR_AGENT), "--tracks", "meadow", "--seed", "-3"], "--seed", "must be at least 0"),
     (["collect", "--seed", "-1"], "--seed", "must be at least 0"),
     (["train-perception", "--seed", "-1"], "--seed", "must be at least 0"),
     (["train-coupled", "--seed", "-1"], "--seed", "must be at least 0"),
@@ -144,7 +148,7 @@ CASES = [
     (["tracks", "import", CSV, "--split", "bogus", "--out", "{png}"], "--split", "unknown split 'bogus'"),
     (["tracks", "show", "{deep}", "--out", "{png}"], "{deep}", "nested too deep"),
     # agent checkpoints
-    (["evaluate", "--agent", "{dir}"], "{dir}", "is a directory, not a checkpoint"),
+    (["evaluate", "--agent", "{dir}"], "{dir}", "is a directory without agent.zip inside"),
     (["evaluate", "--agent", "{list}"], "{list}", "racing.json must hold a JSON object, not list"),
     (["evaluate", "--agent", "{no_space}"], "{no_space}", "observation_space is missing"),
     (["evaluate", "--agent", "{nan_bounds}"], "{nan_bounds}", "action_space: low must be 2 finite numbers"),
@@ -187,10 +191,10 @@ def test_bad_input_gives_one_line_naming_it(inputs, args, names, problem):
 
 def test_ctrl_c_says_where_the_last_checkpoint_is(tmp_path, monkeypatch):
     def interrupted(config, out, resume=None, progress=True):
-        (out / "last.zip").write_bytes(SHIPPED_AGENT.read_bytes())
+        (out / "last.zip").write_bytes(SONAR_AGENT.read_bytes())
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("racing.agents.train.train_agent", interrupted)
+    monkeypatch.setitem(SONAR_SOURCES, "true", replace(SONAR_SOURCES["true"], train=interrupted))
     out = tmp_path / "run"
     out.mkdir()
     result = CliRunner().invoke(app, ["train-agent", "--out", str(out)])

@@ -86,22 +86,22 @@ def test_train_agent_then_evaluate_it(tmp_path, circle_track_file):
 
 
 def test_select_agent_keeps_the_checkpoint_that_drives_furthest(tmp_path, circle_track_file):
-    from racing.agents.policy import SHIPPED_AGENT
+    from racing.shipped import SONAR_AGENT
 
     config = tmp_path / "agent.toml"
     config.write_text("total_steps = 512\nn_envs = 2\nn_steps = 256\nbatch_size = 256\nn_epochs = 1\n")
     assert runner.invoke(app, ["train-agent", "--config", str(config), "--out", str(tmp_path / "run"),
                                "--no-progress"]).exit_code == 0
     untrained, chosen, report = tmp_path / "run" / "last.zip", tmp_path / "chosen.zip", tmp_path / "select.json"
-    result = runner.invoke(app, ["select-agent", str(untrained), str(SHIPPED_AGENT), "--tracks", str(circle_track_file),
+    result = runner.invoke(app, ["select-agent", str(untrained), str(SONAR_AGENT), "--tracks", str(circle_track_file),
                                  "--episodes", "2", "--workers", "1", "--out", str(chosen), "--json", str(report),
                                  "--no-progress"])
     assert result.exit_code == 0, result.output
-    assert chosen.read_bytes() == SHIPPED_AGENT.read_bytes()
+    assert chosen.read_bytes() == SONAR_AGENT.read_bytes()
     scores = {Path(c["path"]).name: c for c in json.loads(report.read_text())["checkpoints"]}
     assert scores["agent.zip"]["mean_m"] > scores["last.zip"]["mean_m"] and scores["agent.zip"]["tracks_lapped"] == 1
     assert all(c["track_means_m"] == [pytest.approx(c["mean_m"], abs=0.1)] for c in scores.values())
-    result = runner.invoke(app, ["select-agent", str(SHIPPED_AGENT), "--tracks", "switchback"])
+    result = runner.invoke(app, ["select-agent", str(SONAR_AGENT), "--tracks", "switchback"])
     assert result.exit_code == 2 and "test track cannot select" in result.output
     result = runner.invoke(app, ["select-agent", str(tmp_path / "missing.zip"), "--tracks", "meadow"])
     assert result.exit_code == 2 and "missing.zip: no such checkpoint" in result.output
@@ -164,7 +164,7 @@ def test_perception_commands_name_bad_inputs(tmp_path):
     bad.write_bytes(b"\x00" * 10)
     result = runner.invoke(app, ["evaluate", "--driver", "pixels", "--perception", str(bad), "--tracks", "meadow"])
     assert result.exit_code == 2 and "bad.safetensors: not a readable safetensors file" in result.output
-    result = runner.invoke(app, ["evaluate", "--driver", "pixels", "--weighting", "cubic"])
+    result = runner.invoke(app, ["evaluate", "--driver", "ray-cnn", "--weighting", "cubic"])
     assert result.exit_code == 2 and "unknown weighting 'cubic'" in result.output
     assert "Traceback" not in result.output
 
@@ -194,6 +194,6 @@ def test_train_coupled_smoke_checkpoints_both_sides(tmp_path):
 
 def test_train_coupled_keeps_held_out_tracks_out():
     result = runner.invoke(app, ["train-coupled", "--eval-tracks", "meadow"])
-    assert result.exit_code == 2 and "'meadow' is a dev track" in result.output
+    assert result.exit_code == 2 and "meadow: a dev track cannot score the coupled pair" in result.output
     result = runner.invoke(app, ["evaluate", "--tracks", "procedural:wavy:3"])
     assert result.exit_code == 2 and "unknown style 'wavy'" in result.output

@@ -13,7 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from racing.agents.checkpoint import CheckpointError
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.agents.policy import SonarAgent
+from racing.shipped import SONAR_AGENT
 from racing.tracks.errors import TrackError
 from racing.tracks.geometry import Track
 from racing.tracks.io import load_track
@@ -89,7 +90,7 @@ def test_a_distorted_track_loads_or_gives_a_track_error(tmp_path, noise_m, seed,
         assert str(path) in str(err)
 
 
-with zipfile.ZipFile(SHIPPED_AGENT) as _archive:
+with zipfile.ZipFile(SONAR_AGENT) as _archive:
     SHIPPED_ENTRIES = {name: _archive.read(name) for name in _archive.namelist()}
 SHIPPED_METADATA = json.loads(SHIPPED_ENTRIES["racing.json"])
 

@@ -18,7 +18,8 @@ from typer.testing import CliRunner
 
 from racing import distributed
 from racing.agents.config import AgentConfig
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.agents.policy import SonarAgent
+from racing.shipped import SONAR_AGENT
 from racing.agents.sweep import SelectionRule, SweepRule, run_sweep
 from racing.cli import app
 from racing.evaluation.rollout import EpisodeCap, evaluate
@@ -53,7 +54,7 @@ def one_thread():
 
 def test_ray_flag_without_ray_names_the_extra(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed
-    for args in (["evaluate", "--tracks", "meadow"], ["select-agent", str(SHIPPED_AGENT), "--tracks", "meadow"],
+    for args in (["evaluate", "--tracks", "meadow"], ["select-agent", str(SONAR_AGENT), "--tracks", "meadow"],
                  ["collect", "--out", str(tmp_path / "data")]):
         result = runner.invoke(app, [*args, "--ray", "auto"])
         assert result.exit_code == 2, result.output
@@ -94,7 +95,7 @@ class StallingAgent:
     episode writes its process id to ``directory/pid`` and waits there, for the test to kill it."""
 
     def __init__(self, directory: Path) -> None:
-        self.agent = SonarAgent.load(SHIPPED_AGENT)
+        self.agent = SonarAgent.load(SONAR_AGENT)
         self.observation, self.env_config = self.agent.observation, self.agent.env_config
         self.directory = directory
         self.steps = 0
@@ -147,7 +148,7 @@ def test_a_killed_worker_loses_only_its_task(ray_local, tmp_path, one_thread):
 def test_collect_on_ray_writes_the_local_shards(ray_local, tmp_path, one_thread):
     config = CollectConfig(train_frames=40, dev_frames=20, test_frames=0, shard_rows=20, procedural_tracks=0,
                            max_episode_steps=30)
-    make = partial(SonarAgent.load, SHIPPED_AGENT)
+    make = partial(SonarAgent.load, SONAR_AGENT)
     local = collect(make, config, tmp_path / "local", {"path": "shipped"}, workers=1, progress=False)
     on_ray = collect(make, config, tmp_path / "ray", {"path": "shipped"}, progress=False, ray="auto")
     assert len(on_ray["shards"]) == 3 and on_ray == local

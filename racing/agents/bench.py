@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from racing.agents.config import AgentConfig
 from racing.agents.train import build_model, check_train_tracks, make_train_vec_env
-from racing.bench import Timed
+from racing.timing import Timed
 
 PARTS = ("setup", "reset", "step", "policy", "update", "rest")
 

@@ -86,13 +86,15 @@ def read_metadata(path: str | Path) -> dict:
         raise CheckpointError(f"{path}: is a directory, not a checkpoint")
     try:
         with zipfile.ZipFile(path) as archive:
-            if METADATA_NAME not in archive.namelist():
-                raise CheckpointError(f"{path}: not a racing agent checkpoint (no {METADATA_NAME} inside)")
-            metadata = json.loads(archive.read(METADATA_NAME))
+            raw = archive.read(METADATA_NAME) if METADATA_NAME in archive.namelist() else None
     except (zipfile.BadZipFile, EOFError):
         raise CheckpointError(f"{path}: not a checkpoint (not a zip file, or truncated)") from None
     except OSError as err:
         raise CheckpointError(f"{path}: cannot be read ({err.strerror or err})") from None
+    if raw is None:
+        raise CheckpointError(f"{path}: not a racing agent checkpoint (no {METADATA_NAME} inside)")
+    try:
+        metadata = json.loads(raw)
     except (ValueError, RecursionError) as err:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         raise CheckpointError(f"{path}: {METADATA_NAME} is not valid JSON: {err}") from None
     if not isinstance(metadata, dict):

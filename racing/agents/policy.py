@@ -18,9 +18,6 @@ from racing.agents.config import AgentConfig
 from racing.envs.track_env import TrackEnvConfig, sonar_mirror
 from racing.sim.sensors import ray_angles
 
-SHIPPED_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent" / "agent.zip"
-
-
 NEAREST_LOG_RANGE = 0.005  # 1 m of the 200 m range: nearer readings share its log feature
 
 

@@ -34,6 +34,17 @@ class CheckpointScore:
         """Higher is better: the mean distance, ties to the higher minimum."""
         return self.mean_m, self.min_m
 
+    def to_dict(self, path: str | None = None) -> dict:
+        """The score as JSON, its checkpoint named ``path`` (by default its own path)."""
+        return {"path": str(self.path) if path is None else path, "num_timesteps": self.num_timesteps,
+                "mean_m": self.mean_m, "min_m": self.min_m, "tracks_lapped": self.tracks_lapped,
+                "tracks": self.tracks, "track_means_m": list(self.track_means_m)}
+
+    @classmethod
+    def from_dict(cls, entry: dict) -> "CheckpointScore":
+        return cls(Path(entry["path"]), entry["num_timesteps"], entry["mean_m"], entry["min_m"],
+                   entry["tracks_lapped"], entry["tracks"], tuple(entry["track_means_m"]))
+
 
 def score_checkpoints(paths: Sequence[str | Path], tracks: Sequence[str], episodes: int, seed: int = 0,
                       cap: EpisodeCap = EpisodeCap(max_laps=1), workers: int | None = None,
@@ -43,7 +54,7 @@ def score_checkpoints(paths: Sequence[str | Path], tracks: Sequence[str], episod
     same seeds for all); with ``ray``, on that Ray cluster (see :func:`evaluate`).
 
     ``make_driver`` builds the driver of a checkpoint's path (picklable, for the workers): the
-    agent on the true sonar by default; the CLI's ``--rays oracle`` passes the pixel pipeline's
+    agent on the true sonar by default; the CLI's ``--sonar-source oracle`` passes the pixel pipeline's
     driver, so an agent trained for pixels is chosen as it will drive."""
     scores = []
     for path in paths:
@@ -64,3 +75,11 @@ def best_checkpoint(scores: Sequence[CheckpointScore]) -> CheckpointScore:
     if not scores:
         raise ValueError("no checkpoints to choose from")
     return max(scores, key=lambda s: (s.key, -s.num_timesteps))
+
+
+def selection_record(scores: Sequence[CheckpointScore], tracks: Sequence[str], episodes: int, seed: int,
+                     max_laps: int, sonar_source: str) -> dict:
+    """``select-agent --json``: how the checkpoints were scored, every score and the best."""
+    return {"tracks": list(tracks), "episodes": episodes, "seed": seed, "max_laps": max_laps,
+            "sonar_source": sonar_source, "best": str(best_checkpoint(scores).path),
+            "checkpoints": [s.to_dict() for s in scores]}

@@ -17,9 +17,9 @@ result is what an uninterrupted run gives. With ``--ray`` the trials are one-CPU
 their files come back to this process; without it they run here one after the other.
 
 A :class:`SweepDriving` says how the seeds are trained and their checkpoints driven while
-scored: on the true sonar by default (:data:`TRUE_SONAR`); the CLI's ``--rays oracle`` passes
-the pixel pipeline's (training on the Oracle's rays, scoring from pixels), which lives in
-``racing.coupling``. Its name is recorded with the recipe and the rule.
+scored: on the true sonar by default (:data:`TRUE_SONAR`); the CLI's ``--sonar-source oracle``
+passes the pixel pipeline's (training on the Oracle's rays, scoring from pixels), which lives in
+``racing.coupling.drivers``. Its name is recorded with the recipe and the rule.
 """
 
 from __future__ import annotations
@@ -45,6 +45,8 @@ from racing.agents.train import check_resume, check_train_tracks, train_agent
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, from_dict, non_negative, positive, require, to_dict
 from racing.evaluation.rollout import Driver, EpisodeCap
+from racing.tracks.catalog import selection_tracks
+from racing.tracks.errors import TrackError
 
 FORMAT = "racing-sweep"
 
@@ -146,24 +148,15 @@ class SweepRule:
 def expand_tracks(spec, key: str) -> list[str]:
     """A list of track sources, or one comma-separated string, with ``split:NAME`` expanded as
     ``select-agent --tracks`` expands it; a test track is refused."""
-    from racing.cli import parse_tracks
-    from racing.tracks.catalog import resolve_source
-    from racing.tracks.errors import TrackError
-
     if isinstance(spec, list) and all(isinstance(item, str) for item in spec):
         spec = ",".join(spec)
     if not isinstance(spec, str):
         raise ConfigError(f"{key}.tracks", f"must be a list of track sources or one comma-separated string, "
                                            f"not {spec!r}")
     try:
-        sources = parse_tracks(spec)
-        held_out = [s for s in sources if resolve_source(s).split == "test"]
+        return selection_tracks(spec)
     except TrackError as err:
         raise ConfigError(f"{key}.tracks", str(err)) from None
-    if held_out:
-        raise ConfigError(f"{key}.tracks", f"{', '.join(held_out)}: a test track cannot select a checkpoint "
-                                           "(it must stay held out)")
-    return sources
 
 
 def parse_seeds(spec: str) -> list[int]:
@@ -181,16 +174,6 @@ def parse_seeds(spec: str) -> list[int]:
     if len(set(seeds)) != len(seeds):
         raise SweepError(f"--seeds {spec}: a seed is given twice")
     return seeds
-
-
-def _score_dict(score: CheckpointScore, path: str) -> dict:
-    return {"path": path, "num_timesteps": score.num_timesteps, "mean_m": score.mean_m, "min_m": score.min_m,
-            "tracks_lapped": score.tracks_lapped, "tracks": score.tracks, "track_means_m": list(score.track_means_m)}
-
-
-def _score(entry: dict) -> CheckpointScore:
-    return CheckpointScore(Path(entry["path"]), entry["num_timesteps"], entry["mean_m"], entry["min_m"],
-                           entry["tracks_lapped"], entry["tracks"], tuple(entry["track_means_m"]))
 
 
 def _drive(paths: Sequence[Path], tracks: TrackSet, driving: SweepDriving, workers: int | None,
@@ -219,14 +202,14 @@ class Trial:
             kept = [p for p in sorted((out / "evaluated").glob("step-*.zip"))
                     if select.min_step <= int(p.stem.split("-")[1]) <= (select.max_step or float("inf"))]
             scores = _drive(kept, select, self.driving, workers=1)
-            result = {"seed": seed, "checkpoints": [_score_dict(s, s.path.relative_to(out).as_posix())
+            result = {"seed": seed, "checkpoints": [s.to_dict(s.path.relative_to(out).as_posix())
                                                     for s in scores], "finalist": None, "fresh": None}
             if scores:
                 finalist = best_checkpoint(scores)
                 result["finalist"] = finalist.path.relative_to(out).as_posix()
                 if self.rule.qualify is not None:
                     fresh, = _drive([finalist.path], self.rule.qualify, self.driving, workers=1)
-                    result["fresh"] = _score_dict(fresh, result["finalist"])
+                    result["fresh"] = fresh.to_dict(result["finalist"])
             files = {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
         return result, files
 
@@ -267,8 +250,9 @@ def _check_recorded(out: Path, document: dict) -> None:
         raise SweepError(f"{path}: not a sweep record (not JSON); sweep into a new --out") from None
     if not isinstance(recorded, dict) or recorded.get("format") != FORMAT:
         raise SweepError(f"{path}: not a sweep record; sweep into a new --out")
-    for key, what in (("config", "recipe"), ("rule", "rule"), ("rays", "--rays"), ("resume", "--resume")):
-        if recorded.get(key, TRUE_SONAR.name if key == "rays" else None) != document[key]:
+    for key, what in (("config", "recipe"), ("rule", "rule"), ("sonar_source", "--sonar-source"),
+                      ("resume", "--resume")):
+        if recorded.get(key, TRUE_SONAR.name if key == "sonar_source" else None) != document[key]:
             raise SweepError(f"{path}: {out} was swept with a different {what}; "
                              f"a rule is fixed before any score is seen: sweep into a new --out")
 
@@ -297,7 +281,7 @@ def _table(trials: list[dict], incumbent: dict | None, rule: SweepRule) -> tuple
     for trial in trials:
         if trial["finalist"] is not None and _qualifies(trial["fresh"], incumbent, rule.qualify) is not False:
             finalist = next(c for c in trial["checkpoints"] if c["path"] == trial["finalist"])
-            candidates[f"seed-{trial['seed']}/{trial['finalist']}"] = _score(finalist)
+            candidates[f"seed-{trial['seed']}/{trial['finalist']}"] = CheckpointScore.from_dict(finalist)
     winner = None
     if candidates:
         best = best_checkpoint(list(candidates.values()))
@@ -357,7 +341,7 @@ def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_di
         connect(ray)  # before anything is written: an address where nothing answers is one line
     out.mkdir(parents=True, exist_ok=True)
     _check_recorded(out, {"format": FORMAT, "config": json.loads(json.dumps(config.to_dict())),
-                          "rule": json.loads(json.dumps(to_dict(rule))), "rays": driving.name,
+                          "rule": json.loads(json.dumps(to_dict(rule))), "sonar_source": driving.name,
                           "resume": None if resume is None else str(resume)})
     incumbent = None
     if rule.qualify is not None:
@@ -366,7 +350,7 @@ def run_sweep(config: AgentConfig, seeds: Sequence[int], rule: SweepRule, out_di
             incumbent = json.loads(path.read_text())
         else:
             score, = _drive([Path(rule.qualify.incumbent)], rule.qualify, driving, workers=None, ray=ray)
-            incumbent = _score_dict(score, rule.qualify.incumbent)
+            incumbent = score.to_dict(rule.qualify.incumbent)
             atomic_write_text(path, json.dumps(incumbent, indent=1) + "\n")
     trials = {seed: _read_trial(out, seed) for seed in seeds}
     todo = [seed for seed, trial in trials.items() if trial is None]

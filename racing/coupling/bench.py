@@ -12,14 +12,14 @@ import numpy as np
 import torch
 from gymnasium.wrappers import TimeLimit
 
-from racing.bench import ForwardBench, Timed, bench_forward
+from racing.timing import ForwardBench, Timed, bench_forward
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
 from racing.perception.sonarnet.model import fused_for_inference
 
 
 def bench_inference(driver: PixelDriver, batch: int, repeats: int, seed: int = 0) -> ForwardBench:
-    """The ray CNN's forward pass, timed by :func:`racing.bench.bench_forward`."""
+    """The ray CNN's forward pass, timed by :func:`racing.timing.bench_forward`."""
     return bench_forward(driver.model.eval(), batch, repeats, seed)
 
 

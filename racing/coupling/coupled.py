@@ -44,9 +44,6 @@ from racing.perception.common.checkpoint import load_perception, save_perception
 from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
 
 
-SHIPPED_COUPLED = Path(__file__).resolve().parents[2] / "models" / "coupled"  # agent.zip + perception.safetensors
-
-
 @dataclass(frozen=True)
 class CoupledConfig:
     iterations: int = 10

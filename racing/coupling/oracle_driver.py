@@ -1,6 +1,6 @@
 """The Oracle as a driver: frames → segmenter → drivability map → rays measured on it → the sonar agent.
 
-``oracle`` is a pixel driver: its rays come from a segmenter checkpoint's class probabilities
+With a segmenter it is the pixel driver ``pixels``: its rays come from a segmenter checkpoint's class probabilities
 (:class:`~racing.perception.oracle.rays.OracleRays`). ``oracle-truth`` is a diagnostic, not a
 pixel driver: the same path fed the env's true segmentation (``info["segmentation"]``) as a
 perfect segmenter's one-hot, the upper bound of what rays measured on a map can give.
@@ -17,19 +17,14 @@ from gymnasium import spaces
 
 from racing.agents.policy import SonarAgent
 from racing.envs.wrappers import FrameStack
-from racing.perception.common.checkpoint import SHIPPED_DIR, PerceptionCheckpointError, load_perception
+from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception
 from racing.perception.sonarnet.model import fused_for_inference
 from racing.perception.oracle.rays import OracleConfig, OracleRays, score_maps, truth_maps
+from racing.shipped import SEGMENTER
 
-SHIPPED_SEGMENTER = SHIPPED_DIR / "segmenter-ce" / "perception.safetensors"  # the segmentation issue's CE SegNet
 # oracle-truth's: the true one-hot has no noise for smoothing to remove, and smoothing would only
 # pull the kerb (0.7) to grass edges inward, half a pixel at sigma 1
 TRUTH_CONFIG = OracleConfig(smoothing_sigma_px=0.0)
-
-
-def shipped_segmenter() -> Path:
-    """The segmenter the ``oracle`` driver uses by default (checked when it is loaded)."""
-    return SHIPPED_SEGMENTER
 
 
 class OracleSonar(gym.Wrapper):
@@ -107,9 +102,9 @@ class OracleDriver:
             config = TRUTH_CONFIG if segmenter_path is None else OracleConfig()
         from racing.perception.segmentation.model import load_segmenter
 
-        if segmenter_path is not None and Path(segmenter_path) == SHIPPED_SEGMENTER and not SHIPPED_SEGMENTER.is_file():
-            raise PerceptionCheckpointError(f"{SHIPPED_SEGMENTER}: no segmenter has shipped yet; give one with "
-                                            "--segmenter, or drive oracle-truth (the true segmentation, a diagnostic)")
+        if segmenter_path is not None and Path(segmenter_path) == SEGMENTER and not SEGMENTER.is_file():
+            raise PerceptionCheckpointError(f"{SEGMENTER}: no segmenter has shipped yet; give one with "
+                                            "--perception, or drive oracle-truth (the true segmentation, a diagnostic)")
         agent = SonarAgent.load(agent_path)
         segmenter = fused_for_inference(load_segmenter(segmenter_path)[0]) if segmenter_path is not None else None
         head = None

@@ -250,3 +250,12 @@ def frame_maps(data: PerceptionData, k: int, config: OracleConfig, segmenter=Non
         if mode == config.mode and s == config.smoothing_sigma_px:
             used = label
     return maps, used
+
+
+def frame_rays(data: PerceptionData, camera, maps: dict, used: str, config: OracleConfig,
+               max_range_m: float = 200.0) -> tuple[np.ndarray, np.ndarray]:
+    """The rays the Oracle measures on a frame's ``used`` map (from :func:`frame_maps`): their
+    ranges in metres (the max range where clear to it), and whether each was measured (not open:
+    the map shows where it ends)."""
+    cast = RayCaster(camera, data.ray_angles_deg, max_range_m, config.rays).cast(maps[used][None])
+    return np.where(cast.clear[0], max_range_m, cast.range_m[0]), ~cast.open[0]

@@ -14,10 +14,8 @@ from pathlib import Path
 
 import racing
 from racing.agents.config import AgentConfig
-from racing.agents.sweep import SweepDriving
 from racing.agents.train import TrainingResult, train_agent
 from racing.coupling.oracle_driver import OracleSonar
-from racing.coupling.pixel_driver import load_pixel_pipeline_driver
 from racing.perception.oracle.rays import OracleConfig
 
 
@@ -31,8 +29,3 @@ def train_on_oracle_rays(config: AgentConfig, out_dir: str | Path, resume: str |
                          progress: bool = True) -> TrainingResult:
     """:func:`~racing.agents.train.train_agent` with every training env sensing the Oracle's rays."""
     return train_agent(config, out_dir, resume, progress, make_env=oracle_train_env)
-
-
-PIXEL_SWEEP = SweepDriving("oracle", train_on_oracle_rays, load_pixel_pipeline_driver)
-"""``racing sweep --rays oracle``: seeds trained on the Oracle's rays, their checkpoints scored
-driving from pixels, as the pixel pipeline will drive them."""

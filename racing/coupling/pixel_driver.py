@@ -5,7 +5,7 @@ Two perception paths give the rays. A ray CNN (SonarNet) regresses them from the
 and the Oracle measures the rays on its drivability map
 (:class:`~racing.coupling.oracle_driver.OracleDriver`). :func:`load_pixel_driver` picks the path
 from the checkpoint. The shipped pixel pipeline is the shipped sonar agent fine-tuned on the
-Oracle's rays (``racing train-agent --rays oracle``), driving on the Oracle's rays from the shipped
+Oracle's rays (``racing train-agent --sonar-source oracle``), driving on the Oracle's rays from the shipped
 CE segmenter: chosen on the `val` circuits, where it laps 9 of 9, the shipped agent on the same
 rays 8 and the ray CNNs' pipeline 1 (``models/pixel-pipeline``).
 """
@@ -17,19 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from racing.agents.policy import SonarAgent
-from racing.coupling.oracle_driver import SHIPPED_SEGMENTER, OracleDriver
+from racing.coupling.oracle_driver import OracleDriver
 from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
 from racing.perception.sonarnet.model import SonarNet, fused_for_inference
 from racing.perception.segmentation.model import is_segmenter
 from racing.perception.sonarnet.wrapper import PerceivedSonar
+from racing.shipped import PIXEL_PIPELINE_AGENT, RAY_CNN_AGENT
 from racing.sim.sensors import ray_angles
-
-# The sonar agent the shipped ray CNNs predict rays for (its uniform 10° rays): their default agent
-RAY_CNN_AGENT = Path(__file__).resolve().parents[2] / "models" / "sonar-agent-uniform" / "agent.zip"
-# the shipped pixel pipeline: the shipped sonar agent fine-tuned on the Oracle's rays ...
-PIXEL_PIPELINE_AGENT = Path(__file__).resolve().parents[2] / "models" / "pixel-pipeline" / "agent.zip"
-PIXEL_PIPELINE_PERCEPTION = SHIPPED_SEGMENTER  # ... on the Oracle's rays from the shipped CE segmenter
-
 
 class PixelDriver:
     """Drives from the camera: frames → SonarNet → rays (+ measured speed) → the sonar agent."""
@@ -72,9 +66,3 @@ def load_pixel_driver(agent_path: str | Path | None, perception_path: str | Path
     if is_segmenter(read_perception_metadata(perception_path)):
         return OracleDriver.load(agent_path or PIXEL_PIPELINE_AGENT, perception_path)
     return PixelDriver.load(agent_path or RAY_CNN_AGENT, perception_path)
-
-
-def load_pixel_pipeline_driver(agent_path: str | Path) -> OracleDriver:
-    """An agent checkpoint driving as the pixel pipeline does: on the Oracle's rays from the
-    shipped segmenter's map (``select-agent --rays oracle`` scores checkpoints so)."""
-    return load_pixel_driver(agent_path, PIXEL_PIPELINE_PERCEPTION)

@@ -267,3 +267,33 @@ def reference_lap(track: Track, car: CarParams = CarParams(), line: str = "centr
                         limit_mps=cornering_limit_mps(car, curvature), speed_mps=flying,
                         standing_speed_mps=standing, lap_s=lap_time_s(flying, ds),
                         standing_lap_s=lap_time_s(standing, ds), top_speed_mps=top_speed_mps(car))
+
+
+@dataclass(frozen=True, eq=False)
+class DrivenLap:
+    """One lap of a driver's trace against the reference: its speed along the lap, and its pace."""
+
+    label: str  # "agent lap 2, 61.3 s (pace 0.93)", or why it was not completed
+    along_m: np.ndarray  # centre-line metres into the lap at each step
+    speed_mps: np.ndarray
+    pace: float | None  # reference / lap time; None for the lap the episode ended in
+
+
+def driven_laps(reference: ReferenceLap, track_length_m: float, distance_m: np.ndarray, speed_mps: np.ndarray,
+                lap_times_s: tuple[float, ...], end: str, who: str = "agent") -> list[DrivenLap]:
+    """A trace (net distance and speed each step) split into its laps, each completed one timed
+    against the reference (the first from rest, the rest flying), and the lap it ended in, if the
+    episode ended before its lap cap."""
+    lap_index = np.floor(distance_m / track_length_m).astype(int)
+    driven = len(lap_times_s) + (end != "lap_limit")
+    laps = []
+    for k in range(driven):
+        here = lap_index == k
+        pace = None
+        if k < len(lap_times_s):
+            pace = (reference.standing_lap_s if k == 0 else reference.lap_s) / lap_times_s[k]
+            label = f"{who} lap {k + 1}, {lap_times_s[k]:.1f} s (pace {pace:.2f})"
+        else:
+            label = f"{who} lap {k + 1}, not completed ({end})"
+        laps.append(DrivenLap(label, distance_m[here] - k * track_length_m, speed_mps[here], pace))
+    return laps

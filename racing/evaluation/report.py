@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from racing.atomic import atomic_write_text
-from racing.evaluation.reference import ReferenceLap
+from racing.evaluation.reference import DrivenLap, ReferenceLap
 from racing.evaluation.rollout import OFF_TRACK_MERGE_S, EpisodeCap, EpisodeResult
 from racing.figures import pyplot, save_figure
 
@@ -161,10 +161,9 @@ def plot_distances(rows: Sequence[dict], path: str | Path, cap: EpisodeCap) -> N
     save_figure(fig, path)
 
 
-def plot_reference(reference: ReferenceLap, path: str | Path,
-                   agent_laps: Sequence[tuple[str, np.ndarray, np.ndarray]] = ()) -> None:
+def plot_reference(reference: ReferenceLap, path: str | Path, agent_laps: Sequence[DrivenLap] = ()) -> None:
     """The reference speed along the lap (flying, and from rest) under the cornering limit, with a
-    driver's measured speed over it: ``agent_laps`` holds (label, centre-line m into the lap, m/s)."""
+    driver's measured speed over it (:func:`~racing.evaluation.reference.driven_laps`)."""
     plt = pyplot()
     s = reference.centre_s_m
     fig, ax = plt.subplots(figsize=(11.0, 4.2))
@@ -172,8 +171,8 @@ def plot_reference(reference: ReferenceLap, path: str | Path,
     ax.plot(s, reference.standing_speed_mps[:-1] * 3.6, color="k", lw=0.8, ls="--",
             label=f"reference from rest, {reference.standing_lap_s:.1f} s")
     ax.plot(s, reference.speed_mps * 3.6, color="k", lw=1.4, label=f"reference, {reference.lap_s:.1f} s")
-    for k, (label, distance, speed) in enumerate(agent_laps):
-        ax.plot(distance, speed * 3.6, color=f"C{k}", lw=1.0, label=label)
+    for k, lap in enumerate(agent_laps):
+        ax.plot(lap.along_m, lap.speed_mps * 3.6, color=f"C{k}", lw=1.0, label=lap.label)
     ax.set_xlim(0.0, float(s[-1]))
     ax.set_ylim(0.0, reference.top_speed_mps * 3.6 * 1.08)
     ax.set_xlabel("distance along the centre line [m]")

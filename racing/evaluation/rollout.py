@@ -224,3 +224,16 @@ def evaluate(make_driver: Callable[[], Driver], tracks: Sequence[str], episodes:
             bar.update()
     bar.close()
     return results
+
+
+def trace_episode(driver: Driver, track: str, cap: EpisodeCap, seed: int = 0) -> tuple[EpisodeResult, np.ndarray]:
+    """Episode 0 of ``seed`` on ``track`` and its trace: (steps, 2) net distance [m] and speed
+    [m/s] after each step."""
+    trace = []
+    env = make_eval_env(driver, track, cap)
+    try:
+        result = run_episode(driver, env, 0, episode_seed(seed, 0),
+                             on_step=lambda _, info: trace.append((info["distance_m"], info["speed_mps"])))
+    finally:
+        env.close()
+    return result, np.array(trace, dtype=np.float64).reshape(-1, 2)

@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from racing.bench import ForwardBench, bench_forward
+from racing.timing import ForwardBench, bench_forward
 from racing.perception.common.checkpoint import load_perception, read_perception_metadata
 from racing.perception.common.dataset import PerceptionData, load_splits
 from racing.perception.segmentation.model import SegNet, is_segmenter, load_segmenter, predict_segmentation
@@ -67,6 +67,6 @@ def _check_frames(path, config, data: PerceptionData) -> None:
 
 
 def bench_segmenter(model: SegNet, batch: int, repeats: int, seed: int = 0) -> ForwardBench:
-    """The forward pass (class scores and argmax mask), timed by :func:`racing.bench.bench_forward`."""
+    """The forward pass (class scores and argmax mask), timed by :func:`racing.timing.bench_forward`."""
     model = model.eval()
     return bench_forward(lambda frames: model(frames).logits.argmax(1), batch, repeats, seed)

@@ -122,3 +122,38 @@ def report_tracks() -> list[Track]:
 
 def tracks_in_split(split: str) -> list[Track]:
     return [t for t in shipped_tracks() if t.split == split]
+
+
+def parse_tracks(spec: str) -> list[str]:
+    """``all`` (the train, dev and test tracks outside the circuit pools; the pools' circuits by
+    ``split:train`` and ``split:val``), ``split:NAME``, shipped names, track files or
+    ``procedural[:STYLE]:SEED``, comma-separated; each source once, in the order given."""
+    sources: list[str] = []
+    for item in (part.strip() for part in spec.split(",")):
+        if not item:
+            continue
+        if item == "all":
+            sources += [t.name for t in report_tracks()]
+        elif item.startswith("split:"):
+            split = item.split(":", 1)[1]
+            if split not in SPLITS:
+                raise TrackError(item, f"unknown split {split!r}; splits are {', '.join(SPLITS)}")
+            sources += sorted(t.name for t in tracks_in_split(split))
+        else:
+            resolve_source(item)
+            sources.append(item)
+    if not sources:
+        raise TrackError(spec, "no tracks selected")
+    return list(dict.fromkeys(sources))
+
+
+def selection_tracks(spec: str, held_out: tuple[str, ...] = ("test",),
+                     use: str = "select a checkpoint") -> list[str]:
+    """:func:`parse_tracks`, refusing a track of the ``held_out`` splits: what chooses a model
+    must never see the tracks it is reported on."""
+    sources = parse_tracks(spec)
+    refused = [s for s in sources if resolve_source(s).split in held_out]
+    if refused:
+        splits = sorted({resolve_source(s).split for s in refused}, key=SPLITS.index)
+        raise TrackError(", ".join(refused), f"a {' or '.join(splits)} track cannot {use} (it must stay held out)")
+    return sources

@@ -9,7 +9,8 @@ import pytest
 from stable_baselines3 import PPO
 
 from racing.agents.learner import AgentLearner
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.agents.policy import SonarAgent
+from racing.shipped import SONAR_AGENT
 
 
 class Payload:
@@ -40,7 +41,7 @@ def poisoned_copy(source, destination, marker) -> str:
 def poisoned(tmp_path):
     marker = tmp_path / "pwned"
     path = tmp_path / "poisoned.zip"
-    payload = poisoned_copy(SHIPPED_AGENT, path, marker)
+    payload = poisoned_copy(SONAR_AGENT, path, marker)
     return path, marker, payload
 
 
@@ -55,7 +56,7 @@ def test_driving_and_coupled_training_never_unpickle(poisoned, tmp_path):
     path, marker, payload = poisoned
     agent = SonarAgent.load(path)
     learner = AgentLearner(path)
-    assert learner.num_timesteps == agent.num_timesteps == SonarAgent.load(SHIPPED_AGENT).num_timesteps
+    assert learner.num_timesteps == agent.num_timesteps == SonarAgent.load(SONAR_AGENT).num_timesteps
     assert not marker.exists()
     learner.save(tmp_path / "coupled.zip", steps=0, extra={})
     with zipfile.ZipFile(tmp_path / "coupled.zip") as archive:

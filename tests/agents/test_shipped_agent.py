@@ -2,13 +2,14 @@ import numpy as np
 import pytest
 import torch
 
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.agents.policy import SonarAgent
+from racing.shipped import SONAR_AGENT
 from racing.evaluation.rollout import EpisodeCap, evaluate
 
 
 @pytest.mark.parametrize("track", ["meadow", "norisring"])  # the dev track, and the hardest test track's hairpins
 def test_shipped_agent_laps(track):
-    agent = SonarAgent.load(SHIPPED_AGENT)
+    agent = SonarAgent.load(SONAR_AGENT)
     assert agent.metadata["env"]["observation"] == "sonar" and agent.num_rays == 19
     result, = evaluate(lambda: agent, [track], episodes=1, seed=0, cap=EpisodeCap(max_laps=1), workers=1,
                        progress=False)
@@ -16,7 +17,7 @@ def test_shipped_agent_laps(track):
 
 
 def test_action_jacobian_matches_finite_differences():
-    agent = SonarAgent.load(SHIPPED_AGENT)
+    agent = SonarAgent.load(SONAR_AGENT)
     rng = np.random.default_rng(0)
     observations = np.concatenate([rng.uniform(0.05, 1.0, (4, 19)), rng.uniform(0.0, 0.8, (4, 2))], axis=1)
     jacobian = agent.action_jacobian(observations)

@@ -10,7 +10,7 @@ import torch
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.coupling.coupled import CoupledConfig, coupled_step
 from racing.coupling.messages import PredictedRays, RaysGradient
-from racing.coupling.pixel_driver import RAY_CNN_AGENT
+from racing.shipped import RAY_CNN_AGENT
 from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
 from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 

@@ -6,7 +6,7 @@ from gymnasium.wrappers import TimeLimit
 
 from racing.agents.policy import SonarAgent
 from racing.coupling.oracle_driver import TRUTH_CONFIG, OracleDriver, OracleSonar
-from racing.coupling.pixel_driver import RAY_CNN_AGENT
+from racing.shipped import RAY_CNN_AGENT
 from racing.envs.track_env import TrackEnv
 from racing.perception.common.checkpoint import PerceptionCheckpointError
 from racing.perception.oracle.rays import OracleConfig

@@ -4,10 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
-from racing.coupling.pixel_driver import RAY_CNN_AGENT, PixelDriver
+from racing.agents.policy import SonarAgent
+from racing.shipped import SONAR_AGENT
+from racing.coupling.pixel_driver import PixelDriver
+from racing.shipped import RAY_CNN_AGENT
 from racing.evaluation.rollout import EpisodeCap, make_eval_env
-from racing.perception.common.checkpoint import shipped_perception
+from racing.shipped import ray_cnn
 
 
 @pytest.fixture
@@ -43,8 +45,8 @@ def _drive(driver, render_mode: str | None, steps: int) -> list[dict]:
 
 
 @pytest.mark.parametrize("make_driver, steps", [
-    (lambda: PixelDriver.load(RAY_CNN_AGENT, shipped_perception()), 40),
-    (lambda: SonarAgent.load(SHIPPED_AGENT), 40),
+    (lambda: PixelDriver.load(RAY_CNN_AGENT, ray_cnn()), 40),
+    (lambda: SonarAgent.load(SONAR_AGENT), 40),
 ], ids=["pixels", "sonar"])
 def test_rendering_every_step_changes_nothing_the_driver_senses(make_driver, steps, one_torch_thread):
     driver = make_driver()

@@ -13,13 +13,14 @@ import racing.evaluation.telemetry as telemetry_module
 from racing.agents.policy import SonarAgent
 from racing.cli import app
 from racing.coupling.oracle_driver import OracleDriver
-from racing.coupling.pixel_driver import RAY_CNN_AGENT, PixelDriver
+from racing.coupling.pixel_driver import PixelDriver
+from racing.shipped import RAY_CNN_AGENT
 from racing.envs.scripted import CentreLineDriver, centre_line_action
 from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.evaluation.telemetry import FIELDS, OPTIONAL_FIELDS, TelemetryError, load, record, save
 from racing.evaluation.telemetry_plots import map_figure, plot_end, speed_figure
-from racing.perception.common.checkpoint import shipped_perception
+from racing.shipped import ray_cnn
 from racing.sim.world import WorldConfig
 from racing.tracks.catalog import resolve_source
 from tests.conftest import circle_track_dict
@@ -122,7 +123,7 @@ def test_a_pixel_driver_keeps_the_cnns_rays_and_its_last_frames(tmp_path):
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        driver = PixelDriver.load(RAY_CNN_AGENT, shipped_perception())
+        driver = PixelDriver.load(RAY_CNN_AGENT, ray_cnn())
         telemetry, _ = record(driver, "pixels", "spa", 4471, EpisodeCap(max_laps=1, max_sim_time_s=3.0))
         # 3 s at 20 Hz: 61 rows, the last 2 s (41 rows) of frames
         assert telemetry.rows == 61 and len(telemetry.end_frames) == 41

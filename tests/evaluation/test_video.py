@@ -4,12 +4,13 @@ import cv2
 import pytest
 import torch
 
-from racing.coupling.pixel_driver import RAY_CNN_AGENT, PixelDriver
+from racing.coupling.pixel_driver import PixelDriver
+from racing.shipped import RAY_CNN_AGENT
 from racing.envs.scripted import CentreLineDriver
 from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.evaluation.video import record_video
-from racing.perception.common.checkpoint import shipped_perception
+from racing.shipped import ray_cnn
 from tests.conftest import circle_track_dict
 
 
@@ -34,7 +35,7 @@ def _frames(path) -> int:
 def test_the_pixel_drivers_video_is_the_evaluated_episode(tmp_path, one_torch_thread):
     # the pixel agent was trained from anywhere on the lap at up to 50 m/s; evaluation starts it
     # at rest near the start line, and so must the video (issue 37: it drove another episode)
-    driver = PixelDriver.load(RAY_CNN_AGENT, shipped_perception())
+    driver = PixelDriver.load(RAY_CNN_AGENT, ray_cnn())
     cap = EpisodeCap(max_laps=1, max_sim_time_s=2.0)
     table, = evaluate(lambda: driver, ["spa"], episodes=1, seed=4471, cap=cap, workers=1, progress=False)
     video = record_video(driver, "spa", 4471, tmp_path / "spa.mp4", cap)

@@ -2,7 +2,8 @@ from functools import partial
 
 import pytest
 
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.agents.policy import SonarAgent
+from racing.shipped import SONAR_AGENT
 from racing.perception.common.collect import CollectConfig, collect
 
 TINY = CollectConfig(train_frames=96, dev_frames=48, test_frames=48, shard_rows=48, procedural_tracks=2,
@@ -10,7 +11,7 @@ TINY = CollectConfig(train_frames=96, dev_frames=48, test_frames=48, shard_rows=
 
 
 def collect_tiny(directory, config: CollectConfig = TINY):
-    return collect(partial(SonarAgent.load, SHIPPED_AGENT), config, directory, {"path": "shipped"}, workers=1,
+    return collect(partial(SonarAgent.load, SONAR_AGENT), config, directory, {"path": "shipped"}, workers=1,
                    progress=False)
 
 

@@ -5,7 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from racing.agents.policy import SHIPPED_AGENT, SonarAgent
+from racing.agents.policy import SonarAgent
+from racing.shipped import SONAR_AGENT
 from racing.perception.common.checkpoint import load_perception, read_perception_metadata
 from racing.perception.common.dataset import DatasetError, load_split, read_manifest
 from racing.perception.sonarnet.train import PerceptionTrainConfig, train_perception
@@ -32,7 +33,7 @@ def test_a_dagger_round_drives_on_the_cnn_and_labels_with_the_truth(first_cnn, t
     np.testing.assert_array_equal(on_truth.frames[0], on_cnn.frames[0])
     assert not np.array_equal(on_truth.sonar, on_cnn.sonar)
     # the labels are the true rays, and the teacher's own action on them
-    teacher = SonarAgent.load(SHIPPED_AGENT)
+    teacher = SonarAgent.load(SONAR_AGENT)
     observations = np.concatenate([on_cnn.sonar, on_cnn.speed / teacher.env_config.speed_scale_mps], axis=1)
     np.testing.assert_allclose(teacher.actions(observations.astype(np.float32)), on_cnn.teacher_action, atol=1e-5)
 

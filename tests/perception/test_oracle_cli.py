@@ -9,8 +9,8 @@ from typer.testing import CliRunner
 from racing.agents.policy import SonarAgent
 from racing.cli import app
 from racing.coupling.bench import module_bench, module_setup
-from racing.coupling.pixel_driver import RAY_CNN_AGENT
-from racing.perception.common.checkpoint import shipped_perception
+from racing.shipped import RAY_CNN_AGENT
+from racing.shipped import ray_cnn
 from racing.perception.common.collect import CollectConfig, collect
 
 runner = CliRunner()
@@ -72,13 +72,13 @@ def test_evaluate_oracle_refuses_a_cnn_of_other_rays(tiny_dataset):
 
 
 def test_evaluate_names_a_missing_segmenter():
-    result = runner.invoke(app, ["evaluate", "--driver", "oracle", "--segmenter", "nowhere.safetensors",
+    result = runner.invoke(app, ["evaluate", "--driver", "pixels", "--perception", "nowhere.safetensors",
                                  "--tracks", "meadow"])
     assert result.exit_code == 2 and "nowhere.safetensors: no such perception checkpoint" in result.output
 
 
 def test_module_bench_reports_time_and_memory_of_a_fresh_process():
-    setup = module_setup(RAY_CNN_AGENT, None, shipped_perception(), "meadow")
+    setup = module_setup(RAY_CNN_AGENT, None, ray_cnn(), "meadow")
     result = module_bench("rays", setup, repeats=3)
     assert set(result) == {"ms_batch1", "ms_batch64", "peak_mb", "base_mb"}
     assert result["peak_mb"] >= result["base_mb"] > 50  # a Python process with torch imported

@@ -162,7 +162,7 @@ def test_shipped_tracks_meet_the_brief():
 
 
 def test_circuit_pools_are_outside_all():
-    from racing.cli import parse_tracks
+    from racing.tracks.catalog import parse_tracks
 
     val = parse_tracks("split:val")
     assert len(val) == 9 and "Brands Hatch" in val and "Zandvoort" in val

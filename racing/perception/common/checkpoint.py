@@ -22,13 +22,6 @@ from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 
 FORMAT = "racing-perception"
 FORMAT_VERSION = 1
-SHIPPED_DIR = Path(__file__).resolve().parents[3] / "models"
-DEFAULT_WEIGHTING = "gradient"  # the shipped CNN the pixel pipeline uses unless told otherwise
-
-
-def shipped_perception(weighting: str = DEFAULT_WEIGHTING) -> Path:
-    """The shipped CNN trained with ``weighting``."""
-    return SHIPPED_DIR / f"perception-{weighting}" / "perception.safetensors"
 
 
 class PerceptionCheckpointError(ValueError):

@@ -1,5 +1,6 @@
-"""``racing bench``: env steps per second and where the time goes, on one core; and the forward-pass
-timer the CNN benches share (``bench_forward``)."""
+"""Timing helpers the benches share: a method wrapper that adds up its wall time, a forward-pass
+timer, the process's peak memory, and running on one core. Ground floor: every bench, from the
+env's to the CNNs', imports them from here."""
 
 from __future__ import annotations
 
@@ -10,32 +11,6 @@ import time
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
-
-import gymnasium as gym
-
-from racing.envs.scripted import centre_line_action
-
-
-@dataclass
-class BenchResult:
-    mode: str
-    steps: int
-    resets: int
-    seconds: float
-    steps_per_s: float
-    real_time_factor: float
-    breakdown_s: dict[str, float]
-
-
-def _drive(env, steps: int, seed: int) -> int:
-    obs, info = env.reset(seed=seed)
-    resets = 1
-    for _ in range(steps):
-        obs, reward, terminated, truncated, info = env.step(centre_line_action(info))
-        if terminated or truncated:
-            obs, info = env.reset()
-            resets += 1
-    return resets
 
 
 class Timed:
@@ -50,34 +25,6 @@ class Timed:
             return self.method(*args, **kwargs)
         finally:
             self.totals[self.key] += time.perf_counter() - start
-
-
-def bench_mode(mode: str, track: str, steps: int, seed: int, repeats: int) -> BenchResult:
-    """Median steps/s over ``repeats`` clean runs, then one instrumented run for the breakdown.
-
-    Episodes end at 600 steps (truncation) so resets are part of the measurement.
-    """
-    env = gym.make("racing/Track-v0", track=track, observation=mode, max_episode_steps=600)
-    _drive(env, 200, seed)  # warm up: world built, caches filled
-    rates, resets = [], 0
-    for k in range(repeats):
-        start = time.perf_counter()
-        resets = _drive(env, steps, seed + k)
-        rates.append(steps / (time.perf_counter() - start))
-    base = env.unwrapped
-    totals = {"physics": 0.0, "rays": 0.0, "camera": 0.0}
-    base.car.advance = Timed(base.car.advance, totals, "physics")
-    base._sonar.read = Timed(base._sonar.read, totals, "rays")
-    if base._camera is not None:
-        base._camera.capture = Timed(base._camera.capture, totals, "camera")
-    start = time.perf_counter()
-    _drive(env, steps, seed)
-    total = time.perf_counter() - start
-    env.close()
-    breakdown = {k: v / steps for k, v in totals.items()}
-    breakdown["rest"] = total / steps - sum(breakdown.values())
-    rate = statistics.median(rates)
-    return BenchResult(mode, steps, resets, steps / rate, rate, rate / base.config.control_hz, breakdown)
 
 
 @contextmanager
