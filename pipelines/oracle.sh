@@ -2,8 +2,8 @@
 # Recipe of models/oracle (the Oracle of issue 33: segmentation -> drivability map -> rays measured on
 # it; no weights of its own). Needs pipelines/perception.sh's dataset and SonarNet, and the
 # segmentation issue's segmenter (SEGMENTER, models/segmenter-ce by default). Without a segmenter
-# everything below still runs on the true segmentation except the `oracle` driver and the
-# segmenter rows: drop `--segmenter "$SEGMENTER"` and `,oracle`.
+# everything below still runs on the true segmentation except the `pixels` driver and the
+# segmenter rows: drop `--segmenter "$SEGMENTER"`, `--perception "$SEGMENTER"`, `,pixels` and bench-pixels.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SEGMENTER=${SEGMENTER:-models/segmenter-ce/perception.safetensors}
@@ -26,15 +26,17 @@ racing plot-oracle --data data/perception --split test --seed 0 --out models/ora
 racing plot-oracle --data data/perception --split test --seed 0 --segmenter "$SEGMENTER" \
     --out models/oracle/frame_segmenter.png
 # Perception paths compared on one agent and the same seeds: the uniform-ray agent (the one the
-# stored dataset's rays and SonarNet are for) on the true sonar, on SonarNet's rays (pixels with
+# stored dataset's rays and SonarNet are for) on the true sonar, on SonarNet's rays (ray-cnn:
 # models/perception-gradient), on the Oracle's rays from the true segmentation (oracle-truth) and
-# from the segmenter (oracle). The shipped pixel pipeline (models/sonar-agent on the Oracle) is
-# evaluated in models/pixel-pipeline.
-racing evaluate --agent models/sonar-agent-uniform/agent.zip --perception models/perception-gradient/perception.safetensors \
-    --driver sonar,pixels,oracle-truth,oracle --segmenter "$SEGMENTER" --tracks split:dev,split:test \
+# from the segmenter (pixels with this agent). The shipped pixel pipeline (its own agent on the
+# Oracle) is evaluated in models/pixel-pipeline. (drive.json names these rows by the names of its
+# day: pixels for the ray CNN, oracle for the segmenter.)
+racing evaluate --agent models/sonar-agent-uniform/agent.zip --driver sonar,ray-cnn,oracle-truth,pixels \
+    --perception "$SEGMENTER" --tracks split:dev,split:test \
     --episodes 1 --max-laps 1 --seed 0 --json models/oracle/drive.json
-# `--driver oracle` as shipped (the shipped sonar agent, models/sonar-agent, on segmenter-ce) on the dev track
-racing evaluate --driver oracle --tracks split:dev --episodes 1 --max-laps 1 --seed 0 \
+# `--driver pixels` as shipped (the pixel-pipeline agent on segmenter-ce) on the dev track
+racing evaluate --driver pixels --tracks split:dev --episodes 1 --max-laps 1 --seed 0 \
     --json models/oracle/drive_default_dev.json
 # ms per frame of every module at batch 1 and 64, peak memory, and the pipelines' env steps/s, on one core
-racing bench-pixels --segmenter "$SEGMENTER" --json models/oracle/bench.json
+# (bench.json names them by the names of its day: pixels for ray-cnn, oracle for pixels, oracle_truth)
+racing bench-pixels --perception "$SEGMENTER" --json models/oracle/bench.json

@@ -16,5 +16,5 @@ for weighting in uniform heuristic gradient; do
     cp runs/perception-"$weighting"/{perception.safetensors,metrics.json,history.json,loss_curves.png,sample.png,ray_error.png} \
         "models/perception-$weighting/"
 done
-racing evaluate --driver sonar,pixels --weighting all --agent models/sonar-agent-uniform/agent.zip --tracks all --episodes 5 --seed 0 \
+racing evaluate --driver sonar,ray-cnn --weighting all --agent models/sonar-agent-uniform/agent.zip --tracks all --episodes 5 --seed 0 \
     --json models/perception-gradient/eval.json --plot models/perception-gradient/eval.png

@@ -13,20 +13,20 @@ mkdir -p "$out"
 [ -f models/segmenter-ce/perception.safetensors ] || pipelines/segmenter_ce.sh
 
 # The agent: 300k steps more of models/sonar-agent on the Oracle's rays (22.7 min on 2 shared cores).
-racing train-agent --config pipelines/sonar_agent_oracle.toml --rays oracle --resume models/sonar-agent/agent.zip \
+racing train-agent --config pipelines/sonar_agent_oracle.toml --sonar-source oracle --resume models/sonar-agent/agent.zip \
     --out runs/sonar-agent-oracle
 
 # The choice, on Meadow and the 9 val circuits, one episode, one lap, seed 0: the ray-CNN pipeline,
 # the shipped agent on the Oracle's rays (beside it on true sonar), and the fine-tune's checkpoints.
 choose="--tracks meadow,split:val --episodes 1 --max-laps 1 --seed 0"
-racing evaluate --driver pixels --weighting gradient $choose --json "$out/choice_ray_cnn.json"
+racing evaluate --driver ray-cnn --weighting gradient $choose --json "$out/choice_ray_cnn.json"
 racing evaluate --driver sonar,pixels --agent models/sonar-agent/agent.zip $choose --json "$out/choice_shipped_agent.json"
 racing evaluate --driver pixels --agent runs/sonar-agent-oracle/evaluated/step-002000000.zip $choose \
     --json "$out/choice_oracle_step_2000000.json"
 racing evaluate --driver pixels --agent runs/sonar-agent-oracle/last.zip $choose --json "$out/choice_oracle_last.json"
 cp runs/sonar-agent-oracle/last.zip "$out/agent.zip"  # the choice: the only one to lap all 9
 # A second seed of the fine-tune, trained after the choice, for the card's word on how much it varies.
-racing train-agent --config pipelines/sonar_agent_oracle.toml --rays oracle --seed 12 --resume models/sonar-agent/agent.zip \
+racing train-agent --config pipelines/sonar_agent_oracle.toml --sonar-source oracle --seed 12 --resume models/sonar-agent/agent.zip \
     --out runs/sonar-agent-oracle-seed12
 racing evaluate --driver pixels --agent runs/sonar-agent-oracle-seed12/last.zip $choose \
     --json "$out/check_oracle_seed12_last.json"

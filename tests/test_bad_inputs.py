@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from racing.shipped import SONAR_AGENT
+from racing.shipped import SONAR_AGENT, ray_cnn
 from racing.cli import app
 from racing.coupling.drivers import SONAR_SOURCES
 from racing.perception.common.checkpoint import load_perception, save_perception
-from racing.shipped import ray_cnn
 from racing.perception.common.dataset import FORMAT, FORMAT_VERSION, shard_arrays_spec, write_manifest, write_shard
 from racing.sim.sensors import ray_angles
 from tests.conftest import REAL_TRACKS
@@ -101,6 +100,11 @@ def inputs(tmp_path_factory) -> dict[str, str]:
         (d / f"{name}.toml").write_text(text + "\n")
         paths[f"{name}_toml"] = str(d / f"{name}.toml")
     (d / "binary.toml").write_bytes(bytes(range(256)))
+    (d / "env.toml").write_text("[env]\ncontrol_hz = 20.0\n")
+    paths["env_toml"] = str(d / "env.toml")
+    with zipfile.ZipFile(d / "plain.zip", "w") as archive:
+        archive.writestr("notes.txt", "not a model")
+    paths["plain_zip"] = str(d / "plain.zip")
     (d / "data").mkdir()
     paths["data"] = str(dataset_with_infinite_gradient(d / "data"))
     return {"file": str(d / "afile"), "dir": str(d / "adir"), "deep": str(d / "deep.json"),
@@ -163,6 +167,19 @@ CASES = [
     (["train-agent", "--resume", "{garbage_pth}", "--out", "{dir}/r"], "{garbage_pth}", "trained with"),
     (["evaluate", "--driver", "pixels", "--perception", "{short_cnn}"], "{short_cnn}",
      "ray_angles_deg must be 19 finite angles"),
+    (["evaluate", "--agent", "{plain_zip}"], "{plain_zip}", "not a racing agent checkpoint (no racing.json inside)"),
+    (["evaluate", "--env-config", "{env_toml}"], SONAR_AGENT.name, "a racing checkpoint records the env"),
+    (["evaluate", "--env-config", "{binary_toml}"], "{binary_toml}", "not valid TOML"),
+    # the drivers and the options they read
+    (["evaluate", "--driver", "sonar,bogus"], "--driver", "unknown driver 'bogus'"),
+    (["telemetry", "--driver", "oracle", "--tracks", "meadow", "--out", "{dir}/t"], "--driver",
+     "unknown driver 'oracle'"),
+    (["evaluate", "--driver", "coupled", "--agent", str(SONAR_AGENT)], "--agent", "none of the drivers coupled"),
+    (["evaluate", "--driver", "pixels", "--env-config", "{env_toml}"], "--env-config", "it is for sonar"),
+    (["evaluate", "--weighting", "all"], "--weighting", "it is for ray-cnn"),
+    (["evaluate", "--driver", "pixels", "--perception", "{dir}"], "{dir}",
+     "is a directory without perception.safetensors inside (it holds no checkpoint)"),
+    (["bench-pixels", "--weighting", "uniform,gradient"], "--weighting", "give one weighting"),
     # training configs
     (["train-agent", "--config", "{seed_toml}"], "{seed_toml}", "seed: must be at least 0"),
     (["train-agent", "--config", "{n_envs_toml}"], "{n_envs_toml}", "n_envs: must be an integer"),

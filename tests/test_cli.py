@@ -85,6 +85,7 @@ def test_train_agent_then_evaluate_it(tmp_path, circle_track_file):
     assert row["track"] == "circle" and row["episodes"] == 2 and row["min_m"] <= row["mean_m"] <= row["max_m"]
 
 
+@pytest.mark.slow
 def test_select_agent_keeps_the_checkpoint_that_drives_furthest(tmp_path, circle_track_file):
     from racing.shipped import SONAR_AGENT
 
@@ -129,6 +130,7 @@ def test_evaluate_names_bad_inputs(tmp_path):
     assert result.exit_code == 2 and "unknown driver 'telepathy'" in result.output
 
 
+@pytest.mark.slow
 def test_collect_train_perception_and_evaluate_from_pixels(tmp_path):
     data = tmp_path / "data"
     result = runner.invoke(app, ["collect", "--out", str(data), "--train-frames", "40", "--dev-frames", "20",
@@ -169,6 +171,7 @@ def test_perception_commands_name_bad_inputs(tmp_path):
     assert "Traceback" not in result.output
 
 
+@pytest.mark.slow
 def test_train_coupled_smoke_checkpoints_both_sides(tmp_path):
     from racing.agents.policy import SonarAgent
     from racing.perception.common.checkpoint import read_perception_metadata

@@ -4,6 +4,7 @@ Loading either gives a valid object or the one error type of its kind (``TrackEr
 ``CheckpointError``), never another exception.
 """
 
+import pytest
 import copy
 import json
 import zipfile
@@ -62,6 +63,7 @@ def mutated(draw, document):
     return document
 
 
+@pytest.mark.slow
 @FUZZ
 @given(document=mutated(circle_track_dict()))
 def test_a_mutated_track_file_loads_or_gives_a_track_error(tmp_path, document):

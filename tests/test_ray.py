@@ -25,6 +25,8 @@ from racing.cli import app
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.perception.common.collect import CollectConfig, collect
 
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
+
 runner = CliRunner()
 
 

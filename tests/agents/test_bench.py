@@ -25,6 +25,7 @@ def _weights_after_training(out, monkeypatch, cache_dir) -> dict[str, torch.Tens
     return read_policy_state(out / "last.zip")
 
 
+@pytest.mark.slow
 def test_same_seed_gives_bit_identical_weights_with_the_track_cache_cold_warm_or_off(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     cold = _weights_after_training(tmp_path / "cold", monkeypatch, cache)  # generates and writes the pool

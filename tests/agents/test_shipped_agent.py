@@ -7,6 +7,7 @@ from racing.shipped import SONAR_AGENT
 from racing.evaluation.rollout import EpisodeCap, evaluate
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("track", ["meadow", "norisring"])  # the dev track, and the hardest test track's hairpins
 def test_shipped_agent_laps(track):
     agent = SonarAgent.load(SONAR_AGENT)
@@ -16,6 +17,7 @@ def test_shipped_agent_laps(track):
     assert result.end == "lap_limit" and result.laps == 1, result
 
 
+@pytest.mark.slow
 def test_action_jacobian_matches_finite_differences():
     agent = SonarAgent.load(SONAR_AGENT)
     rng = np.random.default_rng(0)

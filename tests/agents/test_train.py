@@ -15,6 +15,8 @@ from racing.agents.policy import SonarAgent
 from racing.agents.train import TrainingDiverged, build_model, make_train_vec_env, train_agent
 from tests.agents.test_poisoned_checkpoint import poisoned_copy
 
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
+
 SMOKE = AgentConfig(total_steps=2048, n_envs=2, n_steps=256, batch_size=256, n_epochs=2, procedural=True,
                     procedural_tracks=2, eval_every_steps=1024, checkpoint_every_steps=1024, eval_episodes=1,
                     eval_max_laps=1, seed=3, keep_eval_checkpoints=True)

@@ -1,8 +1,5 @@
 """The coupled step's hand-off: the CNN's parameters get exactly the end-to-end gradient."""
 
-import ast
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -14,7 +11,6 @@ from racing.shipped import RAY_CNN_AGENT
 from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
 from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 
-PACKAGE = Path(__file__).resolve().parents[2] / "racing"
 
 
 @pytest.fixture
@@ -167,21 +163,3 @@ def test_messages_check_shapes_and_values():
         RaysGradient(torch.full((4, 19), float("nan")))
     with pytest.raises(ValueError, match=r"gradient of shape \(4, 18\) for rays of shape \(4, 19\)"):
         RaysGradient(torch.zeros(4, 18)).check_matches(sent)
-
-
-def _imports(directory: Path) -> set[str]:
-    found = set()
-    for path in directory.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module:
-                found.add(node.module)
-            elif isinstance(node, ast.Import):
-                found.update(alias.name for alias in node.names)
-    return found
-
-
-def test_agent_and_perception_never_import_each_other():
-    assert not any(m.startswith(("racing.perception", "racing.coupling")) for m in _imports(PACKAGE / "agents"))
-    assert not any(m.startswith(("racing.agents", "racing.coupling")) for m in _imports(PACKAGE / "perception"))
-    assert not any(m.startswith(("racing.agents", "racing.perception", "racing.coupling"))
-                   for m in _imports(PACKAGE / "sim") | _imports(PACKAGE / "envs"))

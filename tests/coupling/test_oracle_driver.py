@@ -33,6 +33,7 @@ def drive(agent, config: OracleConfig, steps: int, track: str = "meadow"):
     return np.array(true), np.array(seen)
 
 
+@pytest.mark.slow
 def test_oracle_truth_rays_follow_the_true_sonar(agent):
     true, seen = drive(agent, TRUTH_CONFIG, 120)
     error = np.abs(seen - true)[40:]  # once the car has driven past what it sees beside it

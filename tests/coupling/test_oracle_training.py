@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
-from racing.shipped import SONAR_AGENT
+from racing.shipped import PIXEL_PIPELINE_AGENT, SEGMENTER, SONAR_AGENT
 from racing.agents.select import score_checkpoints
 from racing.agents.sweep import SelectionRule, SweepError, SweepRule, run_sweep
 from racing.cli import app
@@ -20,8 +20,9 @@ from racing.coupling.oracle_driver import OracleDriver, OracleSonar
 from racing.coupling.oracle_training import oracle_train_env, train_on_oracle_rays
 from racing.coupling.drivers import PIXEL_SOURCE
 from racing.coupling.pixel_driver import load_pixel_driver
-from racing.shipped import PIXEL_PIPELINE_AGENT, SEGMENTER
 from racing.evaluation.rollout import evaluate
+
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 
 TINY = AgentConfig(total_steps=256, n_envs=2, n_steps=128, batch_size=128, n_epochs=1, train_tracks=("sweepfield",),
                    procedural=False, eval_tracks=("sweepfield",), eval_every_steps=10**6,

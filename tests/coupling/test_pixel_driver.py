@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 
 from racing.agents.policy import SonarAgent
-from racing.shipped import SONAR_AGENT
+from racing.shipped import RAY_CNN_AGENT, SEGMENTER, SONAR_AGENT, ray_cnn
 from racing.coupling.oracle_driver import OracleDriver
 from racing.coupling.pixel_driver import PixelDriver, load_pixel_driver
-from racing.shipped import RAY_CNN_AGENT, SEGMENTER
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception
-from racing.shipped import ray_cnn
 from racing.perception.common.collect import CollectConfig, collect
 from racing.perception.common.dataset import load_split
 from racing.perception.sonarnet.train import predict
+
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 
 TEST_ERROR_BOUND_M = 4.0  # mean |error| over rays on these test frames; the shipped CNN measures 2.34 m
 

@@ -5,11 +5,9 @@ import pytest
 import torch
 
 from racing.agents.policy import SonarAgent
-from racing.shipped import SONAR_AGENT
+from racing.shipped import RAY_CNN_AGENT, SONAR_AGENT, ray_cnn
 from racing.coupling.pixel_driver import PixelDriver
-from racing.shipped import RAY_CNN_AGENT
 from racing.evaluation.rollout import EpisodeCap, make_eval_env
-from racing.shipped import ray_cnn
 
 
 @pytest.fixture
@@ -44,6 +42,7 @@ def _drive(driver, render_mode: str | None, steps: int) -> list[dict]:
     return record
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("make_driver, steps", [
     (lambda: PixelDriver.load(RAY_CNN_AGENT, ray_cnn()), 40),
     (lambda: SonarAgent.load(SONAR_AGENT), 40),

@@ -19,6 +19,7 @@ from racing.envs.wrappers import FrameStack
 from racing.tracks.errors import TrackError
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("observation", ["sonar", "camera", "both"])
 def test_env_checkers_pass_without_warnings(observation):
     with warnings.catch_warnings():
@@ -105,6 +106,7 @@ def test_barrier_contact_when_off_track_does_not_terminate():
     assert hold_until_terminated(env, [0.15, 1.0])["termination"] == "crashed"
 
 
+@pytest.mark.slow
 def test_frame_stack_and_segmentation():
     env = FrameStack(gym.make("racing/Track-v0", track="sweepfield", observation="camera"), n_frames=3)
     obs, info = env.reset(seed=1)
@@ -129,6 +131,7 @@ def test_render_shows_a_picture():
     assert image.reshape(-1, 3).std(axis=0).min() > 20
 
 
+@pytest.mark.slow
 def test_pickles_and_runs_under_subprocess_vec_env():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -143,6 +146,7 @@ def test_pickles_and_runs_under_subprocess_vec_env():
     vec.close()
 
 
+@pytest.mark.slow
 def test_track_lists_and_procedural_tracks():
     env = TrackEnv(track=["meadow", "harbour", "procedural"])
     names = set()
@@ -180,6 +184,7 @@ def rss_mb():
         return int(handle.read().split()[1]) * 4096 / 2**20
 
 
+@pytest.mark.slow
 def test_create_step_close_cycles_do_not_leak():
     def cycle():
         env = gym.make("racing/Track-v0", track="switchback", observation="both")
@@ -247,6 +252,7 @@ def braking_start_config(floor_share: float) -> TrackEnvConfig:
                                             braking_speed_floor_share=floor_share))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("floor_share", [0.0, 1.0])
 def test_braking_zone_starts_can_all_be_saved_by_braking_hard(floor_share):
     config = braking_start_config(floor_share)

@@ -112,6 +112,7 @@ def test_lap_times_and_pace_against_the_reference(circle):
     assert row["km_per_off_track"] is None and ">3.0" in format_table([row], EpisodeCap(2, drive_on=True))
 
 
+@pytest.mark.slow
 def test_tracks_reference_prints_plots_and_drives_the_agent(write_track, tmp_path):
     small = write_track(circle_track_dict(radius_m=60.0, half_width_m=6.0))
     result = runner.invoke(app, ["tracks", "reference", str(small), "--plot", str(tmp_path / "ref.png"),
@@ -130,6 +131,7 @@ def test_tracks_reference_prints_plots_and_drives_the_agent(write_track, tmp_pat
     assert result.exit_code == 2 and "missing.zip: no such checkpoint" in result.output
 
 
+@pytest.mark.slow
 def test_evaluate_drive_on_writes_the_infraction_metrics(circle, tmp_path):
     out = tmp_path / "eval.json"
     result = runner.invoke(app, ["evaluate", "--tracks", str(circle), "--episodes", "1", "--max-laps", "1",

@@ -47,6 +47,7 @@ def circle(write_track):
     return write_track(circle_track_dict(radius_m=120.0, half_width_m=6.0))
 
 
+@pytest.mark.slow
 def test_centre_line_driver_distance_is_the_lap_cap(circle):
     length = load_track(circle).length_m
     results = evaluate(CentreLineDriver, [str(circle)], episodes=3, seed=0, cap=EpisodeCap(max_laps=2),
@@ -70,6 +71,7 @@ def test_time_cap_ends_episodes_and_braking_driver_gets_nowhere(circle):
     assert all(abs(r.distance_m) < 0.5 and r.laps == 0 for r in stuck)
 
 
+@pytest.mark.slow
 def test_summary_table_json_and_plot(circle, tmp_path):
     cap = EpisodeCap(max_laps=1)
     results = evaluate(CentreLineDriver, [str(circle)], episodes=2, seed=3, cap=cap, workers=1, progress=False)
@@ -92,6 +94,7 @@ def test_summary_table_json_and_plot(circle, tmp_path):
     assert (tmp_path / "eval.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_parallel_workers_give_the_same_results(circle):
     kwargs = dict(tracks=[str(circle)], episodes=2, seed=5, cap=EpisodeCap(max_laps=1), progress=False)
     assert evaluate(CentreLineDriver, workers=2, **kwargs) == evaluate(CentreLineDriver, workers=1, **kwargs)

@@ -14,16 +14,17 @@ from racing.agents.policy import SonarAgent
 from racing.cli import app
 from racing.coupling.oracle_driver import OracleDriver
 from racing.coupling.pixel_driver import PixelDriver
-from racing.shipped import RAY_CNN_AGENT
+from racing.shipped import RAY_CNN_AGENT, ray_cnn
 from racing.envs.scripted import CentreLineDriver, centre_line_action
 from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.evaluation.telemetry import FIELDS, OPTIONAL_FIELDS, TelemetryError, load, record, save
 from racing.evaluation.telemetry_plots import map_figure, plot_end, speed_figure
-from racing.shipped import ray_cnn
 from racing.sim.world import WorldConfig
 from racing.tracks.catalog import resolve_source
 from tests.conftest import circle_track_dict
+
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 
 
 @dataclass
@@ -196,7 +197,7 @@ def test_the_cli_records_a_track_file_and_compares_two_recordings(tmp_path, writ
         (["telemetry", "compare", str(tmp_path / "slow.npz"), "sonar", "--out", str(tmp_path / "c.png")],
          "error: sonar: a driver to record needs --track"),
         (["telemetry", "compare", str(tmp_path / "slow.npz"), "sonar:gradient", "--track", "meadow", "--out",
-          str(tmp_path / "c.png")], "error: sonar:gradient: only pixels takes a :WEIGHTING"),
+          str(tmp_path / "c.png")], "error: sonar:gradient: only ray-cnn takes a :WEIGHTING"),
     ]:
         run = runner.invoke(app, args)
         assert run.exit_code == 2 and message in run.output and "Traceback" not in run.output, (args, run.output)

@@ -13,6 +13,8 @@ from racing.perception.sonarnet.train import PerceptionTrainConfig, train_percep
 from tests.perception.conftest import TINY, collect_tiny
 from tests.perception.test_train import SMALL
 
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
+
 ROUND = replace(TINY, train_frames=48, dev_frames=48, test_frames=0)
 
 

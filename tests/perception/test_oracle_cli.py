@@ -9,9 +9,10 @@ from typer.testing import CliRunner
 from racing.agents.policy import SonarAgent
 from racing.cli import app
 from racing.coupling.bench import module_bench, module_setup
-from racing.shipped import RAY_CNN_AGENT
-from racing.shipped import ray_cnn
+from racing.shipped import RAY_CNN_AGENT, ray_cnn
 from racing.perception.common.collect import CollectConfig, collect
+
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 
 runner = CliRunner()
 

@@ -15,6 +15,8 @@ from racing.perception.segmentation.model import CLASSES, SegNet, SegNetConfig, 
 from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
 from racing.perception.segmentation.wasserstein import load_ground_matrix
 
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
+
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = SegNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64)
 QUICK = SegmenterTrainConfig(epochs=2, batch_size=32, max_train_frames=64, torch_threads=1, eval_batch_size=64,

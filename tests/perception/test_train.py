@@ -11,6 +11,8 @@ from racing.perception.common.dataset import load_split
 from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 from racing.perception.sonarnet.train import PerceptionTrainConfig, TrainingDiverged, predict, train_perception
 
+pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
+
 SMALL = SonarNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64)
 
 

@@ -33,6 +33,7 @@ def first_hit(origin, direction, radii, max_range):
     return best
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lateral", [0.0, 2.5, -3.0])
 def test_rays_match_circle_geometry(circle_world, lateral):
     """On a circle of radius 200 m the rays must hit the drivable edges (road 6 m + kerb 1 m) where geometry says."""

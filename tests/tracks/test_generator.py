@@ -61,6 +61,7 @@ def test_loader_raises_only_track_errors(points, width):
         assert np.isfinite(track.length_m) and track.length_m > 0
 
 
+@pytest.mark.slow
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 10_000))
 def test_technical_tracks_are_valid_and_twistier(seed):
@@ -71,6 +72,7 @@ def test_technical_tracks_are_valid_and_twistier(seed):
     assert 1.0 / np.abs(technical.curvature).max() >= 1.6 * widths.min() / 2 - 1e-6
 
 
+@pytest.mark.slow
 def test_technical_style_has_tighter_turns_and_unknown_styles_are_named():
     tightest = {style: np.median([1.0 / np.abs(build_track(generate_track_spec(s, style=style), "t").curvature).max()
                                   for s in range(6)]) for style in ("flowing", "technical")}
@@ -94,6 +96,7 @@ def test_circuit_tracks_are_valid_with_straights_and_hairpins(seed):
     assert straight_m > 0.5 * circuit.length_m
 
 
+@pytest.mark.slow
 def test_circuit_style_is_seeded_and_tighter_than_technical():
     a, b = generate_track_spec(3, style="circuit"), generate_track_spec(3, style="circuit")
     assert np.array_equal(a.centerline_m, b.centerline_m)
@@ -140,6 +143,7 @@ def test_varying_style_widths_wander_along_the_lap_and_between_the_sides():
     assert np.ptp(constant.width_left_m) == 0.0
 
 
+@pytest.mark.slow
 def test_a_seed_that_needs_hundreds_of_draws_still_generates():
     track = build_track(generate_track_spec(358, style="technical"), "technical-358")  # over 200 draws
     assert 2000 <= track.length_m <= 5000
@@ -155,6 +159,7 @@ def _turn_angles_deg(track) -> np.ndarray:
                      for i in apexes])
 
 
+@pytest.mark.slow
 def test_hairpin_style_runs_straights_into_hairpins_and_is_seeded():
     a, b = generate_track_spec(6, style="hairpin"), generate_track_spec(6, style="hairpin")
     assert np.array_equal(a.centerline_m, b.centerline_m) and np.array_equal(a.width_left_m, b.width_left_m)
@@ -187,6 +192,7 @@ def _hairpins_out_of_a_fast_bend(track) -> int:
     return count
 
 
+@pytest.mark.slow
 def test_blind_hairpin_style_meets_its_hairpins_out_of_a_fast_bend_and_is_seeded():
     a, b = generate_track_spec(6, style="blind-hairpin"), generate_track_spec(6, style="blind-hairpin")
     assert np.array_equal(a.centerline_m, b.centerline_m) and np.array_equal(a.width_left_m, b.width_left_m)
@@ -198,6 +204,7 @@ def test_blind_hairpin_style_meets_its_hairpins_out_of_a_fast_bend_and_is_seeded
     assert counts["blind-hairpin"] >= 6 and counts["blind-hairpin"] > 3 * max(counts["hairpin"], 1), counts
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("style", STYLE_NAMES)
 def test_draws_refused_before_they_are_built_would_have_failed_the_checks(monkeypatch, style):
     """The cheap checks only save time: every draw they refuse fails build_track or the bounds too."""

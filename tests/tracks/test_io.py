@@ -104,6 +104,7 @@ def test_overlapping_sections(write_track):
         load_track(write_track(data))
 
 
+@pytest.mark.slow
 def test_invalid_json_and_missing_file(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
@@ -124,6 +125,7 @@ def test_suzuka_rejected_as_figure_eight():
         load_track(REAL_TRACKS / "Suzuka.csv")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["Monza", "Norisring", "Silverstone", "Spa", "Spielberg"])
 def test_real_circuits_import(name, tmp_path):
     source = REAL_TRACKS / f"{name}.csv"
