@@ -20,6 +20,7 @@ def test_tracks_list_names_every_split():
     assert {"anticlockwise", "clockwise"} <= set(directions)
 
 
+@pytest.mark.slow
 def test_tracks_show_writes_png(tmp_path):
     out = tmp_path / "meadow.png"
     result = runner.invoke(app, ["tracks", "show", "meadow", "--out", str(out)])
@@ -67,6 +68,7 @@ def test_bench_runs_and_reports_the_breakdown():
     assert float(line.split()[1]) > 0
 
 
+@pytest.mark.slow
 def test_train_agent_then_evaluate_it(tmp_path, circle_track_file):
     config = tmp_path / "agent.toml"
     config.write_text("total_steps = 1024\nn_envs = 2\nn_steps = 256\nbatch_size = 256\nn_epochs = 1\n"
@@ -200,3 +202,14 @@ def test_train_coupled_keeps_held_out_tracks_out():
     assert result.exit_code == 2 and "meadow: a dev track cannot score the coupled pair" in result.output
     result = runner.invoke(app, ["evaluate", "--tracks", "procedural:wavy:3"])
     assert result.exit_code == 2 and "unknown style 'wavy'" in result.output
+
+
+@pytest.mark.slow
+def test_a_model_folder_stands_for_the_checkpoint_inside_it(tmp_path):
+    out = tmp_path / "eval.json"
+    result = runner.invoke(app, ["evaluate", "--driver", "pixels", "--agent", "models/pixel-pipeline", "--perception",
+                                 "models/segmenter-ce", "--tracks", "meadow", "--episodes", "1", "--max-seconds", "1",
+                                 "--workers", "1", "--no-progress", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    loaded = json.loads(out.read_text())["loaded"]["pixels"]
+    assert [Path(p).name for p in loaded] == ["agent.zip", "perception.safetensors"]

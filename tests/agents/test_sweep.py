@@ -90,6 +90,7 @@ def test_sweep_command_refuses_a_test_track_before_anything_is_written(tmp_path)
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_local_sweep_resumes_and_keeps_its_rule(tmp_path, monkeypatch):
     rule = SweepRule(SelectionRule(tracks=("meadow",), max_seconds=6.0, min_step=200))
     (tmp_path / ".seed-7.partial").mkdir(parents=True)  # a trial killed while its files were written

@@ -63,6 +63,7 @@ def _end_to_end_loss(agent, perception, frames, measured, actions, old, advantag
     return agent.losses(obs, actions, old, advantages, returns)["policy"]
 
 
+@pytest.mark.slow
 def test_handoff_gradient_equals_end_to_end_autograd_and_finite_differences(batch):
     frames, measured, advantages, returns = batch
     agent, perception = _sides(differentiable_exploration=True)
@@ -102,6 +103,7 @@ def test_handoff_gradient_equals_end_to_end_autograd_and_finite_differences(batc
     loss_at(directions[0], 0.0)
 
 
+@pytest.mark.slow
 def test_supervised_term_adds_the_l2_gradient_to_the_rays_to_the_handoff(batch):
     frames, measured, advantages, returns = batch
     measured = measured.copy()

@@ -94,6 +94,7 @@ def test_drive_on_runs_off_the_road_into_the_barrier():
     assert "km/off" in drive_on_table and "km/off" not in format_table([row], cap)
 
 
+@pytest.mark.slow
 def test_lap_times_and_pace_against_the_reference(circle):
     cap = EpisodeCap(max_laps=2)
     results = evaluate(CentreLineDriver, [str(circle)], episodes=2, seed=0, cap=cap, workers=1, progress=False)

@@ -94,6 +94,7 @@ def required_forces(speed, curvature, ds):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("track, line", [("monza", "centre"), ("norisring", "centre"), ("norisring", "min-curvature")])
 def test_profiles_stay_within_the_friction_circles(track, line):
     ref = reference_lap(resolve_track(track), CAR, line)
@@ -161,6 +162,7 @@ def test_min_curvature_line_on_a_circle_runs_along_the_outer_edge(write_track):
     assert line.speed_mps.mean() == pytest.approx(centre.speed_mps.mean() * math.sqrt(125.05 / 120.0), rel=2e-3)
 
 
+@pytest.mark.slow
 def test_min_curvature_line_keeps_the_car_on_the_road_and_bends_less():
     track = resolve_track("switchback")
     offsets = min_curvature_offsets(track, margin_m=0.95)

@@ -9,6 +9,8 @@ from racing.perception.common.collect import CollectConfig
 from racing.perception.common.dataset import DatasetError, load_split, random_subset, read_manifest, write_manifest, write_shard
 from tests.perception.conftest import TINY, collect_tiny
 
+pytestmark = pytest.mark.slow  # the tiny dataset every test here reads is collected by driving
+
 
 def test_manifest_and_arrays(tiny_dataset):
     manifest = read_manifest(tiny_dataset)

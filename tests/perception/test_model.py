@@ -36,6 +36,7 @@ def test_leaky_relu_everywhere():
     assert activations == {"LeakyReLU"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("architecture", ["sonarnet", "segnet"])
 def test_batch_norm_folds_into_the_convolutions_without_changing_the_outputs(architecture):
     from racing.perception.sonarnet.model import fused_for_inference

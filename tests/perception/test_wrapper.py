@@ -1,3 +1,4 @@
+import pytest
 import numpy as np
 import torch
 
@@ -6,6 +7,7 @@ from racing.perception.sonarnet.model import SonarNet
 from racing.perception.sonarnet.wrapper import PerceivedSonar
 
 
+@pytest.mark.slow
 def test_the_agent_sees_predicted_rays_and_measured_speed():
     torch.manual_seed(0)
     model = SonarNet().eval()

@@ -18,6 +18,7 @@ def test_same_seed_same_track():
     assert not np.array_equal(a.centerline_m, generate_track_spec(8).centerline_m)
 
 
+@pytest.mark.slow
 @settings(max_examples=15, deadline=None)
 @given(st.integers(0, 10_000))
 def test_generated_tracks_are_valid(seed):
@@ -34,6 +35,7 @@ def ellipse(a, b, half_width, angle, dx, dy, n=60):
     return TrackSpec("e", "train", "test", pts @ rot.T + (dx, dy), np.array(half_width), np.array(half_width))
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(
     a=st.floats(150, 600), ratio=st.floats(0.5, 1.0), half_width=st.floats(3, 8),
@@ -118,6 +120,7 @@ def _hairpins_after_a_bend(seed: int, style: str) -> int:
     return count
 
 
+@pytest.mark.slow
 def test_tightening_style_enters_its_hairpins_through_a_bend_and_is_seeded():
     a, b = generate_track_spec(4, style="tightening"), generate_track_spec(4, style="tightening")
     assert np.array_equal(a.centerline_m, b.centerline_m)
@@ -125,6 +128,7 @@ def test_tightening_style_enters_its_hairpins_through_a_bend_and_is_seeded():
     assert counts["tightening"] > 3 * counts["circuit"], counts
 
 
+@pytest.mark.slow
 def test_varying_style_widths_wander_along_the_lap_and_between_the_sides():
     a, b = generate_track_spec(5, style="varying"), generate_track_spec(5, style="varying")
     assert np.array_equal(a.width_left_m, b.width_left_m) and np.array_equal(a.centerline_m, b.centerline_m)

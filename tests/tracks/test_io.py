@@ -146,6 +146,7 @@ def test_round_trip_preserves_geometry(tmp_path):
     assert read_track_spec(out).name == "Switchback"
 
 
+@pytest.mark.slow
 def test_shipped_tracks_meet_the_brief():
     tracks = {t.name: t for t in shipped_tracks()}
     for name in ("Sweepfield", "Meadow", "Harbour", "Switchback"):
