@@ -26,10 +26,10 @@ from pathlib import Path
 import torch
 
 from racing.agents.policy import SonarAgent
-from racing.shipped import SONAR_AGENT
 from racing.evaluation import telemetry
 from racing.evaluation.reference import reference_lap
 from racing.evaluation.rollout import EpisodeCap, episode_seed, make_eval_env, run_episode
+from racing.shipped import SONAR_AGENT
 from racing.tracks.catalog import report_tracks
 
 

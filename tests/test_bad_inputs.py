@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from racing.shipped import SONAR_AGENT, ray_cnn
 from racing.cli import app
 from racing.coupling.drivers import SONAR_SOURCES
 from racing.perception.common.checkpoint import load_perception, save_perception
 from racing.perception.common.dataset import FORMAT, FORMAT_VERSION, shard_arrays_spec, write_manifest, write_shard
+from racing.shipped import SONAR_AGENT, ray_cnn
 from racing.sim.sensors import ray_angles
 from tests.conftest import REAL_TRACKS
 

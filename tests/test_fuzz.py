@@ -4,12 +4,12 @@ Loading either gives a valid object or the one error type of its kind (``TrackEr
 ``CheckpointError``), never another exception.
 """
 
-import pytest
 import copy
 import json
 import zipfile
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

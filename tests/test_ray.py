@@ -19,11 +19,11 @@ from typer.testing import CliRunner
 from racing import distributed
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
-from racing.shipped import SONAR_AGENT
 from racing.agents.sweep import SelectionRule, SweepRule, run_sweep
 from racing.cli import app
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.perception.common.collect import CollectConfig, collect
+from racing.shipped import SONAR_AGENT
 
 pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 

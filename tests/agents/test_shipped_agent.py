@@ -3,8 +3,8 @@ import pytest
 import torch
 
 from racing.agents.policy import SonarAgent
-from racing.shipped import SONAR_AGENT
 from racing.evaluation.rollout import EpisodeCap, evaluate
+from racing.shipped import SONAR_AGENT
 
 
 @pytest.mark.slow

@@ -1,12 +1,12 @@
 """hyperparams/ppo.yml, the RL Zoo file for racing/Track-v0: it parses, every key is one RL Zoo or
 PPO reads, and PPO built from it trains a few steps and saves a zip that racing drives."""
 
-import pytest
 import inspect
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import yaml
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize

@@ -7,9 +7,9 @@ import torch
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.coupling.coupled import CoupledConfig, coupled_step
 from racing.coupling.messages import PredictedRays, RaysGradient
-from racing.shipped import RAY_CNN_AGENT
 from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
 from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
+from racing.shipped import RAY_CNN_AGENT
 
 
 

@@ -6,10 +6,10 @@ from gymnasium.wrappers import TimeLimit
 
 from racing.agents.policy import SonarAgent
 from racing.coupling.oracle_driver import TRUTH_CONFIG, OracleDriver, OracleSonar
-from racing.shipped import RAY_CNN_AGENT
 from racing.envs.track_env import TrackEnv
 from racing.perception.common.checkpoint import PerceptionCheckpointError
 from racing.perception.oracle.rays import OracleConfig
+from racing.shipped import RAY_CNN_AGENT
 
 
 @pytest.fixture(scope="module")

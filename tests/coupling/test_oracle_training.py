@@ -12,15 +12,15 @@ from typer.testing import CliRunner
 
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
-from racing.shipped import PIXEL_PIPELINE_AGENT, SEGMENTER, SONAR_AGENT
 from racing.agents.select import score_checkpoints
 from racing.agents.sweep import SelectionRule, SweepError, SweepRule, run_sweep
 from racing.cli import app
+from racing.coupling.drivers import PIXEL_SOURCE
 from racing.coupling.oracle_driver import OracleDriver, OracleSonar
 from racing.coupling.oracle_training import oracle_train_env, train_on_oracle_rays
-from racing.coupling.drivers import PIXEL_SOURCE
 from racing.coupling.pixel_driver import load_pixel_driver
 from racing.evaluation.rollout import evaluate
+from racing.shipped import PIXEL_PIPELINE_AGENT, SEGMENTER, SONAR_AGENT
 
 pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 

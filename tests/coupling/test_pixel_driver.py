@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from racing.agents.policy import SonarAgent
-from racing.shipped import RAY_CNN_AGENT, SEGMENTER, SONAR_AGENT, ray_cnn
 from racing.coupling.oracle_driver import OracleDriver
 from racing.coupling.pixel_driver import PixelDriver, load_pixel_driver
 from racing.evaluation.rollout import EpisodeCap, evaluate
@@ -14,6 +13,7 @@ from racing.perception.common.checkpoint import PerceptionCheckpointError, load_
 from racing.perception.common.collect import CollectConfig, collect
 from racing.perception.common.dataset import load_split
 from racing.perception.sonarnet.train import predict
+from racing.shipped import RAY_CNN_AGENT, SEGMENTER, SONAR_AGENT, ray_cnn
 
 pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 

@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from racing.agents.policy import SonarAgent
-from racing.shipped import RAY_CNN_AGENT, SONAR_AGENT, ray_cnn
 from racing.coupling.pixel_driver import PixelDriver
 from racing.evaluation.rollout import EpisodeCap, make_eval_env
+from racing.shipped import RAY_CNN_AGENT, SONAR_AGENT, ray_cnn
 
 
 @pytest.fixture

@@ -14,12 +14,12 @@ from racing.agents.policy import SonarAgent
 from racing.cli import app
 from racing.coupling.oracle_driver import OracleDriver
 from racing.coupling.pixel_driver import PixelDriver
-from racing.shipped import RAY_CNN_AGENT, ray_cnn
 from racing.envs.scripted import CentreLineDriver, centre_line_action
 from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.evaluation.telemetry import FIELDS, OPTIONAL_FIELDS, TelemetryError, load, record, save
 from racing.evaluation.telemetry_plots import map_figure, plot_end, speed_figure
+from racing.shipped import RAY_CNN_AGENT, ray_cnn
 from racing.sim.world import WorldConfig
 from racing.tracks.catalog import resolve_source
 from tests.conftest import circle_track_dict

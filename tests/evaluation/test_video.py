@@ -5,11 +5,11 @@ import pytest
 import torch
 
 from racing.coupling.pixel_driver import PixelDriver
-from racing.shipped import RAY_CNN_AGENT, ray_cnn
 from racing.envs.scripted import CentreLineDriver
 from racing.envs.track_env import TrackEnvConfig
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.evaluation.video import record_video
+from racing.shipped import RAY_CNN_AGENT, ray_cnn
 from tests.conftest import circle_track_dict
 
 pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"

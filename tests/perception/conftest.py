@@ -3,8 +3,8 @@ from functools import partial
 import pytest
 
 from racing.agents.policy import SonarAgent
-from racing.shipped import SONAR_AGENT
 from racing.perception.common.collect import CollectConfig, collect
+from racing.shipped import SONAR_AGENT
 
 TINY = CollectConfig(train_frames=96, dev_frames=48, test_frames=48, shard_rows=48, procedural_tracks=2,
                      test_tracks=("harbour",), max_episode_steps=150)

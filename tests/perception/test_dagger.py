@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from racing.agents.policy import SonarAgent
-from racing.shipped import SONAR_AGENT
 from racing.perception.common.checkpoint import load_perception, read_perception_metadata
 from racing.perception.common.dataset import DatasetError, load_split, read_manifest
 from racing.perception.sonarnet.train import PerceptionTrainConfig, train_perception
+from racing.shipped import SONAR_AGENT
 from tests.perception.conftest import TINY, collect_tiny
 from tests.perception.test_train import SMALL
 

@@ -1,9 +1,9 @@
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
-from dataclasses import replace
 
 from racing.perception.common.collect import CollectConfig
 from racing.perception.common.dataset import DatasetError, load_split, random_subset, read_manifest, write_manifest, write_shard

@@ -9,8 +9,8 @@ from typer.testing import CliRunner
 from racing.agents.policy import SonarAgent
 from racing.cli import app
 from racing.coupling.bench import module_bench, module_setup
-from racing.shipped import RAY_CNN_AGENT, ray_cnn
 from racing.perception.common.collect import CollectConfig, collect
+from racing.shipped import RAY_CNN_AGENT, ray_cnn
 
 pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 
