@@ -15,10 +15,12 @@ import types
 import typing
 from typing import Any, Mapping, TypeVar
 
+from racing.errors import RacingError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(RacingError, ValueError):
     """A config value that cannot be used: ``key`` is its path, ``problem`` says why."""
 
     def __init__(self, key: str, problem: str) -> None:

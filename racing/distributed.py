@@ -18,6 +18,8 @@ import os
 import socket
 from typing import Callable, Iterator, Sequence
 
+from racing.errors import RacingError
+
 EXTRA_HINT = 'pip install -e ".[ray]"'
 RUNTIME_ENV_VAR = "RACING_RAY_RUNTIME_ENV"
 """A JSON Ray runtime env for ``--ray ADDRESS`` (e.g. a ``working_dir`` that ships this checkout)."""
@@ -27,7 +29,7 @@ RESTARTS = 3
 keeps dying is a bug, not bad luck."""
 
 
-class RayError(RuntimeError):
+class RayError(RacingError, RuntimeError):
     """``--ray`` cannot be served: Ray is not installed, the address does not answer, or the
     runtime env is not valid."""
 

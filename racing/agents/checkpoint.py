@@ -23,6 +23,7 @@ from gymnasium import spaces
 import racing
 from racing.agents.config import AgentConfig
 from racing.atomic import atomic_write_bytes
+from racing.errors import RacingError
 from racing.sim.sensors import ray_angles
 
 FORMAT = "racing-agent"
@@ -30,7 +31,7 @@ FORMAT_VERSION = 1
 METADATA_NAME = "racing.json"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(RacingError, ValueError):
     """A checkpoint that cannot be read or used; the message names the file and the problem."""
 
 

@@ -44,6 +44,7 @@ from racing.agents.select import CheckpointScore, best_checkpoint, score_checkpo
 from racing.agents.train import check_resume, check_train_tracks, train_agent
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, from_dict, non_negative, positive, require, to_dict
+from racing.errors import RacingError
 from racing.evaluation.rollout import Driver, EpisodeCap
 
 FORMAT = "racing-sweep"
@@ -62,7 +63,7 @@ class SweepDriving:
 TRUE_SONAR = SweepDriving("true", train_agent, SonarAgent.load)
 
 
-class SweepError(ValueError):
+class SweepError(RacingError, ValueError):
     """A sweep that cannot run as asked; the message names the input and the problem."""
 
 

@@ -31,6 +31,7 @@ from racing.agents.checkpoint import (CheckpointError, describe, parameters_fini
 from racing.agents.config import AgentConfig, ConfigError
 from racing.agents.policy import SonarAgent, policy_class, policy_kwargs
 from racing.envs.track_env import TrackEnv
+from racing.errors import TrainingDiverged
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.tracks.catalog import resolve_source
 
@@ -42,10 +43,6 @@ POLICY_FIELDS = ("algorithm", "hidden_sizes", "use_sde", "ray_features", "mirror
 
 EVAL_KEY = "eval"
 """The ``racing.json`` entry of a checkpoint's result on the eval tracks."""
-
-
-class TrainingDiverged(RuntimeError):
-    """NaN or infinity in observations, rewards or parameters: training stopped, nothing saved."""
 
 
 @dataclass

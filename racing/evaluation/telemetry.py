@@ -54,6 +54,7 @@ import gymnasium as gym
 import numpy as np
 
 from racing.atomic import atomic_path
+from racing.errors import RacingError
 from racing.evaluation.reference import reference_lap
 from racing.evaluation.rollout import Driver, EpisodeCap, EpisodeResult, episode_seed, make_eval_env, run_episode
 
@@ -62,7 +63,7 @@ END_WINDOW_S = 2.0
 """The stretch before the end whose frames are kept: a pixel driver's last mistakes, not a whole lap of video."""
 
 
-class TelemetryError(ValueError):
+class TelemetryError(RacingError, ValueError):
     """A telemetry file is unreadable or not in the schema; the message names the file."""
 
     def __init__(self, source: str | Path, problem: str) -> None:

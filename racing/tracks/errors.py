@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from racing.errors import RacingError
 
-class TrackError(ValueError):
+
+class TrackError(RacingError, ValueError):
     """A track file or track data is invalid; the message names the input and the problem."""
 
     def __init__(self, source: str | Path, problem: str) -> None:

@@ -31,7 +31,7 @@ def shipped_perception(weighting: str = DEFAULT_WEIGHTING) -> Path:
     return SHIPPED_DIR / f"perception-{weighting}" / "perception.safetensors"
 
 
-class PerceptionCheckpointError(ValueError):
+class PerceptionCheckpointError(RacingError, ValueError):
     """A perception checkpoint that cannot be read; the message names the file and the problem."""
 
 

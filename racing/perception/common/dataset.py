@@ -41,6 +41,7 @@ from typing import Sequence
 import numpy as np
 
 from racing.atomic import atomic_path, atomic_write_text
+from racing.errors import RacingError
 
 FORMAT = "racing-perception-data"
 FORMAT_VERSION = 2
@@ -49,7 +50,7 @@ MANIFEST = "manifest.json"
 SPLITS = ("train", "dev", "test")
 
 
-class DatasetError(ValueError):
+class DatasetError(RacingError, ValueError):
     """A dataset directory, manifest or shard that cannot be used; the message names the file."""
 
 

@@ -33,11 +33,12 @@ import torch
 import torch.nn.functional as F
 
 from racing.perception.segmentation.model import CLASSES
+from racing.errors import RacingError
 
 KAPPA_START = 10.0  # the paper's κ at the first round; it falls linearly to 0 at the last
 
 
-class GroundMatrixError(ValueError):
+class GroundMatrixError(RacingError, ValueError):
     """A ground matrix file that cannot be used; the message is ``<file>: <problem>``, one line."""
 
 
