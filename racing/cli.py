@@ -1058,7 +1058,7 @@ def _echo_pipeline(label: str, track: str, p) -> None:
 def _bench_segmenter_model(path: Path | None):
     """The segmenter bench-pixels times (and its path): ``path``, else the shipped CE one if there."""
     from racing.perception.common.checkpoint import SHIPPED_DIR
-    from racing.perception.sonarnet.model import fused_for_inference
+    from racing.perception.common.encoder import fused_for_inference
     from racing.perception.segmentation.model import load_segmenter
 
     default = SHIPPED_DIR / "segmenter-ce" / "perception.safetensors"

@@ -15,7 +15,7 @@ from gymnasium.wrappers import TimeLimit
 from racing.bench import ForwardBench, Timed, bench_forward
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
-from racing.perception.sonarnet.model import fused_for_inference
+from racing.perception.common.encoder import fused_for_inference
 
 
 def bench_inference(driver: PixelDriver, batch: int, repeats: int, seed: int = 0) -> ForwardBench:

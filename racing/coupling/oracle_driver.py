@@ -18,7 +18,7 @@ from gymnasium import spaces
 from racing.agents.policy import SonarAgent
 from racing.envs.wrappers import FrameStack
 from racing.perception.common.checkpoint import SHIPPED_DIR, PerceptionCheckpointError, load_perception
-from racing.perception.sonarnet.model import fused_for_inference
+from racing.perception.common.encoder import fused_for_inference
 from racing.perception.oracle.rays import OracleConfig, OracleRays, score_maps, truth_maps
 
 SHIPPED_SEGMENTER = SHIPPED_DIR / "segmenter-ce" / "perception.safetensors"  # the segmentation issue's CE SegNet

@@ -19,7 +19,8 @@ import numpy as np
 from racing.agents.policy import SonarAgent
 from racing.coupling.oracle_driver import SHIPPED_SEGMENTER, OracleDriver
 from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
-from racing.perception.sonarnet.model import SonarNet, fused_for_inference
+from racing.perception.common.encoder import fused_for_inference
+from racing.perception.sonarnet.model import SonarNet
 from racing.perception.segmentation.model import is_segmenter
 from racing.perception.sonarnet.wrapper import PerceivedSonar
 from racing.sim.sensors import ray_angles

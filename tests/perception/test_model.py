@@ -3,7 +3,8 @@ import pytest
 import torch
 from torch import nn
 
-from racing.perception.sonarnet.model import SonarNet, SonarNetConfig, count_parameters
+from racing.perception.common.encoder import count_parameters
+from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 
 
 def test_shape_range_and_size():
@@ -38,7 +39,7 @@ def test_leaky_relu_everywhere():
 
 @pytest.mark.parametrize("architecture", ["sonarnet", "segnet"])
 def test_batch_norm_folds_into_the_convolutions_without_changing_the_outputs(architecture):
-    from racing.perception.sonarnet.model import fused_for_inference
+    from racing.perception.common.encoder import fused_for_inference
     from racing.perception.segmentation.model import SegNet
 
     torch.manual_seed(0)

@@ -75,7 +75,7 @@ def test_ce_training_writes_checkpoint_figures_and_reproducible_scores(ce, tiny_
     metadata = read_perception_metadata(result.checkpoint)
     assert metadata["architecture"] == "segnet" and metadata["loss"] == "ce" and metadata["classes"] == list(CLASSES)
     assert metadata["ground_matrix"] is None and metadata["dataset"]["train"] == 64
-    with pytest.raises(PerceptionCheckpointError, match="a segnet segmenter checkpoint, not a ray CNN"):
+    with pytest.raises(PerceptionCheckpointError, match="a segmenter \\(SegNet\\) checkpoint, not a ray CNN"):
         load_perception(result.checkpoint)
     evaluation = evaluate_perception(result.checkpoint, [tiny_dataset], "test")
     assert evaluation.report["miou"] == pytest.approx(result.test["miou"], abs=1e-12)

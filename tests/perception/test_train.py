@@ -84,7 +84,7 @@ def test_bad_checkpoints_are_named(tmp_path, trained):
     header["model"]["encoder_channels"] = [10**6, 16, 32, 64]
     save_file(state, str(huge), metadata={"racing": json.dumps(header)})
     with pytest.raises(PerceptionCheckpointError, match="huge.safetensors: unusable model config "
-                                                        r"\(encoder_channels must be whole numbers from 1 to 1024"):
+                                                        r"\(encoder_channels: must be whole numbers from 1 to 1024"):
         load_perception(huge)
 
 

@@ -33,7 +33,7 @@ from racing.atomic import atomic_write_text
 from racing.perception.common.checkpoint import save_perception
 from racing.perception.common.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
 from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores
-from racing.perception.sonarnet.model import count_parameters
+from racing.perception.common.encoder import count_parameters
 from racing.perception.segmentation.model import (ARCHITECTURE, CLASSES, SegNet, SegNetConfig, load_segmenter,
                                             predict_segmentation)
 from racing.perception.sonarnet.train import TrainingDiverged

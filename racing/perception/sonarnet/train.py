@@ -23,7 +23,8 @@ from tqdm import tqdm
 from racing.atomic import atomic_write_text
 from racing.perception.common.checkpoint import load_perception, save_perception
 from racing.perception.common.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
-from racing.perception.sonarnet.model import SonarNet, SonarNetConfig, count_parameters
+from racing.perception.common.encoder import count_parameters
+from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 from racing.perception.plots import plot_loss_curves, plot_ray_errors, plot_sample
 from racing.perception.common.weighting import WEIGHTINGS, STEER, mean_steer_sensitivity, sample_weights
 
