@@ -855,7 +855,8 @@ def train_perception_command(
     best-on-dev checkpoint and draws the figures."""
     from racing.perception.common.checkpoint import PerceptionCheckpointError
     from racing.perception.common.dataset import DatasetError
-    from racing.perception.sonarnet.train import PerceptionTrainConfig, TrainingDiverged, train_perception
+    from racing.errors import TrainingDiverged
+    from racing.perception.sonarnet.train import PerceptionTrainConfig, train_perception
 
     if task != "rays":
         return _train_segmenter(data, init, out, task, loss or "ce", ground_matrix, weighting, epochs, batch_size,
@@ -888,7 +889,7 @@ def _train_segmenter(data, init, out, task, loss, ground_matrix, weighting, epoc
 
     from racing.perception.common.checkpoint import PerceptionCheckpointError
     from racing.perception.common.dataset import DatasetError
-    from racing.perception.sonarnet.train import TrainingDiverged
+    from racing.errors import TrainingDiverged
     from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
     from racing.perception.segmentation.wasserstein import GroundMatrixError, load_ground_matrix
 

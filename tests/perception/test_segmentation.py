@@ -170,8 +170,8 @@ def test_evaluate_perception_cli_writes_exactly_the_documented_keys(ce, tiny_dat
     (["--task", "segmentation", "--loss", "wasserstein", "--ground-matrix", "{bad}"],
      "error: {bad}: matrix[1][1] (road->road) is 0.5; a correct prediction must cost 0"),
     (["--task", "segmentation", "--loss", "wasserstein"], "error: --loss wasserstein: give the ground matrix D"),
-    (["--task", "segmentation", "--loss", "hinge"], "loss must be one of ce, wasserstein, wasserstein-learned"),
-    (["--task", "pixels"], "task must be one of segmentation, joint"),
+    (["--task", "segmentation", "--loss", "hinge"], "loss: must be one of ce, wasserstein, wasserstein-learned"),
+    (["--task", "pixels"], "task: must be one of segmentation, joint"),
     (["--loss", "ce"], "error: --loss and --ground-matrix are for --task segmentation or joint"),
     (["--task", "segmentation", "--ground-matrix", "{good}"], "error: --ground-matrix: the ce loss has no ground"),
 ])

@@ -9,7 +9,9 @@ from racing.perception.common.checkpoint import (PerceptionCheckpointError, load
                                           save_perception)
 from racing.perception.common.dataset import load_split
 from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
-from racing.perception.sonarnet.train import PerceptionTrainConfig, TrainingDiverged, predict, train_perception
+from racing.configuration import ConfigError
+from racing.errors import TrainingDiverged
+from racing.perception.sonarnet.train import PerceptionTrainConfig, predict, train_perception
 
 SMALL = SonarNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64)
 
@@ -96,9 +98,11 @@ def test_a_diverging_loss_stops_training_and_says_so(tiny_dataset, tmp_path, mon
         train_perception(tiny_dataset, tmp_path, config, progress=False, log=lambda line: None)
 
 
-def test_unknown_weighting_and_non_finite_rates_are_refused():
-    with pytest.raises(ValueError, match="weighting must be one of uniform, heuristic, gradient"):
+def test_unknown_weighting_and_non_finite_rates_are_refused_naming_the_key():
+    with pytest.raises(ConfigError, match="^weighting: must be one of uniform, heuristic, gradient"):
         PerceptionTrainConfig(weighting="cubic")
-    for rate in (float("inf"), float("nan"), 0.0):
-        with pytest.raises(ValueError, match="learning_rate must be a finite number > 0"):
+    for rate in (float("inf"), float("nan")):
+        with pytest.raises(ConfigError, match="^learning_rate: must be a finite number"):
             PerceptionTrainConfig(learning_rate=rate)
+    with pytest.raises(ConfigError, match="^learning_rate: must be positive"):
+        PerceptionTrainConfig(learning_rate=0.0)

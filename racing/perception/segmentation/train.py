@@ -19,28 +19,28 @@ from __future__ import annotations
 
 import json
 import math
-import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from racing.atomic import atomic_write_text
+from racing.configuration import ConfigError, check_fields, non_negative, positive, require, to_dict
 from racing.perception.common.checkpoint import save_perception
-from racing.perception.common.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
-from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores
+from racing.perception.common.dataset import DatasetError, PerceptionData
 from racing.perception.common.encoder import count_parameters
+from racing.perception.common.training import (RayWeighting, TrainingLoop, check_training_fields, draw_flips,
+                                               load_training_data, mirrored, mirrored_rays, ray_weighting,
+                                               seed_training)
+from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores
 from racing.perception.segmentation.model import (ARCHITECTURE, CLASSES, SegNet, SegNetConfig, load_segmenter,
-                                            predict_segmentation)
-from racing.perception.sonarnet.train import TrainingDiverged
+                                                  predict_segmentation)
 from racing.perception.segmentation.wasserstein import (ClassCentres, GroundMatrix, feature_distances, kappa_schedule,
-                                           normalised_activations, uniform_ground_matrix, update_ground,
-                                           wasserstein_loss)
-from racing.perception.common.weighting import WEIGHTINGS, mean_steer_sensitivity, sample_weights
+                                                        normalised_activations, uniform_ground_matrix, update_ground,
+                                                        wasserstein_loss)
 
 TASKS = ("segmentation", "joint")
 LOSSES = ("ce", "wasserstein", "wasserstein-learned")
@@ -61,10 +61,9 @@ class LearnedGroundConfig:
     rl_episode_steps: int = 500  # the paper ends an episode after 500 steps
 
     def __post_init__(self) -> None:
-        if self.rounds < 1 or self.centre_frames < 1 or self.rl_steps < 0 or self.rl_n_steps < 1:
-            raise ValueError("rounds, centre_frames and rl_n_steps must be at least 1, rl_steps at least 0")
-        if not (math.isfinite(self.trunk_lr_scale) and self.trunk_lr_scale >= 0):
-            raise ValueError(f"trunk_lr_scale must be a finite number >= 0, not {self.trunk_lr_scale}")
+        check_fields(self)
+        positive(self, "rounds", "centre_frames", "rl_n_steps", "rl_learning_rate", "rl_episode_steps")
+        non_negative(self, "rl_steps", "rl_ent_coef", "trunk_lr_scale")
 
 
 @dataclass(frozen=True)
@@ -88,22 +87,14 @@ class SegmenterTrainConfig:
     model: SegNetConfig = field(default_factory=SegNetConfig)
 
     def __post_init__(self) -> None:
-        if self.task not in TASKS:
-            raise ValueError(f"task must be one of {', '.join(TASKS)}, not {self.task!r}")
-        if self.loss not in LOSSES:
-            raise ValueError(f"loss must be one of {', '.join(LOSSES)}, not {self.loss!r}")
-        if self.weighting not in WEIGHTINGS:
-            raise ValueError(f"weighting must be one of {', '.join(WEIGHTINGS)}, not {self.weighting!r}")
-        if self.epochs < 1 or self.batch_size < 1 or self.max_train_frames < 0:
-            raise ValueError("epochs and batch_size must be at least 1, max_train_frames at least 0")
-        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError(f"learning_rate must be a finite number > 0, not {self.learning_rate}")
-        for name in ("weight_decay", "gradient_floor", "ray_weight"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, not {getattr(self, name)}")
+        check_fields(self)
+        require(self.task in TASKS, "task", f"must be one of {', '.join(TASKS)}, not {self.task!r}")
+        require(self.loss in LOSSES, "loss", f"must be one of {', '.join(LOSSES)}, not {self.loss!r}")
+        check_training_fields(self)
+        non_negative(self, "ray_weight")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return to_dict(self)
 
 
 @dataclass(frozen=True)
@@ -187,17 +178,56 @@ def class_centre_distances(model: SegNet, frames: np.ndarray, masks: np.ndarray,
     return feature_distances(centres.centres()), centres.present()
 
 
-def _mirror_index(angles_deg) -> np.ndarray:
-    """The ray order of the mirror image (angles must be symmetric about 0)."""
-    angles = np.asarray(angles_deg)
-    order = np.argsort(-angles)
-    if not np.allclose(angles[order], -angles):
-        raise ValueError(f"mirroring needs ray angles symmetric about 0, not {list(angles)}")
-    return order
+class _SegmenterEpochs:
+    """SegNet's part of the loop: the pixel loss under the current D (and the joint task's weighted
+    ray loss), and the dev scores; ``loss`` and ``ground_rounds`` change from round to round."""
 
+    def __init__(self, model: SegNet, train: PerceptionData, dev: PerceptionData, rays: RayWeighting | None,
+                 config: SegmenterTrainConfig, checkpoint: Path, metadata: dict) -> None:
+        self.model, self.train, self.dev, self.rays, self.config = model, train, dev, rays, config
+        self.checkpoint, self.metadata = checkpoint, metadata
+        self.train_weights = None if rays is None else rays.weights(train)
+        self.dev_weights = None if rays is None else rays.weights(dev)
+        self.loss: SegmentationLoss | None = None
+        self.ground: GroundMatrix | None = None
+        self.ground_rounds: list[dict] = []
 
-def _kept(checkpoint: Path, best_epoch: int) -> str:
-    return f"{checkpoint} holds epoch {best_epoch}'s weights" if best_epoch else "no checkpoint was written"
+    def use_ground(self, ground: GroundMatrix | None) -> None:
+        self.ground = ground
+        self.loss = SegmentationLoss(self.config.loss, ground, self.config.ray_weight)
+
+    def batch_loss(self, rows: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
+        frames = torch.from_numpy(self.train.frames[rows])
+        masks = torch.from_numpy(self.train.segmentation[rows])
+        flip = draw_flips(rng, len(rows)) if self.config.mirror else None
+        if flip is not None:
+            frames, masks = mirrored(flip, frames), mirrored(flip, masks)
+        output = self.model(frames)
+        loss = self.loss.pixels(output.logits, masks)
+        if self.rays is None:
+            return loss
+        target = torch.from_numpy(self.train.sonar[rows])
+        weight = torch.from_numpy(self.train_weights[rows])
+        if flip is not None:
+            target, weight = mirrored_rays(flip, target, self.rays.mirror), mirrored_rays(flip, weight, self.rays.mirror)
+        return loss + self.config.ray_weight * self.loss.rays(output.rays, target, weight)
+
+    def score_dev(self) -> dict:
+        return score_segmenter(self.model, self.dev, self.config.max_range_m, self.loss, self.dev_weights,
+                               self.config.eval_batch_size)
+
+    def history(self, score: dict) -> dict:
+        return {"dev_miou": score["miou"], "dev_pixel_accuracy": score["pixel_accuracy"],
+                "dev_severe_error_rate": score["severe_error_rate"], "dev_ray_mae_m": score.get("ray_mae_m")}
+
+    def describe(self, score: dict) -> str:
+        severe = score["severe_error_rate"]
+        rays = f"  rays {score['ray_mae_m']:.2f} m" if self.rays is not None else ""
+        return f"dev mIoU {score['miou']:.4f}  severe {'-' if severe is None else f'{severe:.5f}'}{rays}"
+
+    def save(self, epoch: int, score: dict, **more) -> None:
+        save_perception(self.checkpoint, self.model, {**self.metadata, **_ground_metadata(self.ground, self.ground_rounds),
+                                                      "epoch": epoch, "dev": _compact(score), **more})
 
 
 def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | Path, config: SegmenterTrainConfig,
@@ -209,41 +239,18 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
     from racing.perception.plots import (plot_confusion, plot_ground_matrices, plot_segmentation_curves,
                                          plot_segmentation_sample)
 
-    data_dirs = [Path(data_dir)] if isinstance(data_dir, (str, Path)) else [Path(d) for d in data_dir]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    started = time.perf_counter()
-    torch.set_num_threads(config.torch_threads)
-    torch.manual_seed(config.seed)
-    shuffle = np.random.default_rng(config.seed)
+    rng = seed_training(config.seed, config.torch_threads)
     if config.loss == "wasserstein" and ground is None:
-        raise ValueError("--loss wasserstein needs a ground matrix file (--ground-matrix)")
-
-    # data
-    manifests = [read_manifest(d) for d in data_dirs]
-    train, dev = load_splits(data_dirs, "train"), load_splits(data_dirs, "dev")
-    full_train = len(train)
-    train = random_subset(train, config.max_train_frames, config.seed)
-    has_test = any(s["split"] == "test" for manifest in manifests for s in manifest["shards"])
-    test = load_splits(data_dirs, "test") if has_test else None
+        raise ConfigError("loss", "wasserstein needs a ground matrix file (--ground-matrix)")
+    data = load_training_data(data_dir, config.max_train_frames, config.seed)
+    train, dev, test = data.train, data.dev, data.test
     angles = train.ray_angles_deg
     joint = config.task == "joint"
     model_config = replace(config.model, n_frames=train.frames.shape[1], image_px=train.frames.shape[2],
                            n_rays=len(angles) if joint else 0)
-    try:
-        mirror = _mirror_index(angles) if config.mirror and joint else None
-        g_bar = mean_steer_sensitivity(train.action_grad) if joint and config.weighting == "gradient" else None
-    except ValueError as err:
-        raise DatasetError(f"{data_dirs[0]}: {err}") from None
-
-    def ray_weights_of(data: PerceptionData) -> np.ndarray | None:
-        if not joint:
-            return None
-        return sample_weights(config.weighting, angles, data.action_grad, g_bar, config.gradient_floor)
-
-    train_ray_weights, dev_ray_weights = ray_weights_of(train), ray_weights_of(dev)
-
-    # model
+    rays = ray_weighting(config, data, config.mirror) if joint else None
     if init is None:
         model = SegNet(model_config)
     else:
@@ -251,32 +258,25 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
         if model.config != model_config:
             raise DatasetError(f"--init {init}: a segmenter of {model.config}, not the {model_config} this task needs")
     learned = config.loss == "wasserstein-learned"
-    current = uniform_ground_matrix() if learned else ground
     rounds = config.learned.rounds if learned else 1
     kappas = kappa_schedule(rounds) if learned else [None]
-    optimiser = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    batches_per_epoch = math.ceil(len(train) / config.batch_size)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=rounds * config.epochs * batches_per_epoch)
-    log(f"SegNet ({config.task}) {count_parameters(model):,} parameters; {len(train):,} of {full_train:,} train, "
-        f"{len(dev):,} dev{f', {len(test):,} test' if test is not None else ''} frames; {config.loss} loss"
+    log(f"SegNet ({config.task}) {count_parameters(model):,} parameters; {len(train):,} of {data.train_available:,} "
+        f"train, {len(dev):,} dev{f', {len(test):,} test' if test is not None else ''} frames; {config.loss} loss"
         f"{f', {rounds} rounds' if learned else ''}")
     metadata = {"architecture": ARCHITECTURE, "task": config.task, "loss": config.loss, "classes": list(CLASSES),
                 "train": config.to_dict(), "ray_angles_deg": list(angles) if joint else None,
-                "weighting": config.weighting if joint else None, "mean_steer_sensitivity": g_bar,
+                "weighting": config.weighting if joint else None,
+                "mean_steer_sensitivity": None if rays is None else rays.mean_steer_sensitivity,
                 "init": None if init is None else str(init),
-                "dataset": {"path": [str(d) for d in data_dirs], "teacher": manifests[0].get("teacher"),
-                            "train": len(train), "train_available": full_train, "dev": len(dev)}}
-    checkpoint = out / "perception.safetensors"
-    history: list[dict] = []
-    ground_rounds: list[dict] = []
-    best = (math.inf, 0)
-    epoch = 0
+                "dataset": {"path": [str(d) for d in data.dirs], "teacher": data.manifests[0].get("teacher"),
+                            "train": len(train), "train_available": data.train_available, "dev": len(dev)}}
+    loop = TrainingLoop(model, config, len(train), rounds * config.epochs, out, rng, progress, log)
+    task = _SegmenterEpochs(model, train, dev, rays, config, loop.checkpoint, metadata)
+    current = uniform_ground_matrix() if learned else ground
     centre_rows = np.sort(np.random.default_rng(config.seed + 1).choice(
         len(train), min(len(train), config.learned.centre_frames), replace=False))
 
     for round_index, kappa in enumerate(kappas):
-        last_round = round_index == rounds - 1
-        round_entry: dict = {}
         if learned:
             # (B): the networks fixed, D from the class feature distances
             distances, present = class_centre_distances(model, train.frames[centre_rows],
@@ -295,82 +295,26 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
                 round_entry["actor_critic"] = rl
                 log(f"round {round_index + 1}/{rounds}: actor-critic {rl['steps']} steps in {rl['wall_time_s']:.0f} s, "
                     f"{rl['episodes']} episodes, mean distance {rl['mean_distance_m']:.1f} m")
-            ground_rounds.append(round_entry)
-            atomic_write_text(out / "ground_rounds.json", json.dumps(ground_rounds, indent=1) + "\n")
-        loss = SegmentationLoss(config.loss, current, config.ray_weight)
+            task.ground_rounds.append(round_entry)
+            atomic_write_text(out / "ground_rounds.json", json.dumps(task.ground_rounds, indent=1) + "\n")
+        task.use_ground(current)
         for _ in range(config.epochs):
-            epoch += 1
-            model.train()
-            order = shuffle.permutation(len(train))
-            total, seen = 0.0, 0
-            bar = tqdm(range(batches_per_epoch), desc=f"epoch {epoch}", unit="batch", disable=not progress,
-                       leave=False)
-            for b in bar:
-                rows = np.sort(order[b * config.batch_size:(b + 1) * config.batch_size])
-                frames = torch.from_numpy(train.frames[rows])
-                masks = torch.from_numpy(train.segmentation[rows])
-                flip = torch.from_numpy(shuffle.random(len(rows)) < 0.5) if config.mirror else None
-                if flip is not None:
-                    frames = torch.where(flip[:, None, None, None], frames.flip(-1), frames)
-                    masks = torch.where(flip[:, None, None], masks.flip(-1), masks)
-                output = model(frames)
-                batch_loss = loss.pixels(output.logits, masks)
-                if joint:
-                    target = torch.from_numpy(train.sonar[rows])
-                    weight = torch.from_numpy(train_ray_weights[rows])
-                    if flip is not None:
-                        target = torch.where(flip[:, None], target[:, mirror], target)
-                        weight = torch.where(flip[:, None], weight[:, mirror], weight)
-                    batch_loss = batch_loss + config.ray_weight * loss.rays(output.rays, target, weight)
-                if not torch.isfinite(batch_loss):
-                    raise TrainingDiverged(f"the training loss became NaN or infinite in epoch {epoch}, batch {b + 1}; "
-                                           f"{_kept(checkpoint, best[1])}")
-                optimiser.zero_grad(set_to_none=True)
-                batch_loss.backward()
-                optimiser.step()
-                schedule.step()
-                total += float(batch_loss.detach()) * len(rows)
-                seen += len(rows)
-                bar.set_postfix(loss=f"{total / seen:.4f}")
-            bar.close()
-            dev_score = score_segmenter(model, dev, config.max_range_m, loss, dev_ray_weights, config.eval_batch_size)
-            entry = {"epoch": epoch, "round": round_index + 1, "train_loss": total / seen,
-                     "dev_loss": dev_score["loss"], "dev_miou": dev_score["miou"],
-                     "dev_pixel_accuracy": dev_score["pixel_accuracy"],
-                     "dev_severe_error_rate": dev_score["severe_error_rate"], "dev_ray_mae_m": dev_score.get("ray_mae_m"),
-                     "wall_time_s": round(time.perf_counter() - started, 1)}
-            history.append(entry)
-            if not math.isfinite(dev_score["loss"]):
-                raise TrainingDiverged(f"the dev loss became NaN or infinite after epoch {epoch}; "
-                                       f"{_kept(checkpoint, best[1])}")
             # only the last round's D is the one shipped, so only its epochs are candidates
-            improved = last_round and dev_score["loss"] < best[0]
-            if improved:
-                best = (dev_score["loss"], epoch)
-                save_perception(checkpoint, model, {**metadata, **_ground_metadata(current, ground_rounds),
-                                                    "epoch": epoch, "dev": _compact(dev_score)})
-            severe = dev_score["severe_error_rate"]
-            severe_text = "-" if severe is None else f"{severe:.5f}"
-            rays_text = f"  rays {dev_score['ray_mae_m']:.2f} m" if joint else ""
-            log(f"epoch {epoch:>3}  train loss {entry['train_loss']:.5f}  dev loss {dev_score['loss']:.5f}  "
-                f"dev mIoU {dev_score['miou']:.4f}  severe {severe_text}{rays_text}{'  (best)' if improved else ''}")
-            atomic_write_text(out / "history.json", json.dumps(history, indent=1) + "\n")
+            loop.run_epoch(task, candidate=round_index == rounds - 1, labels={"round": round_index + 1})
 
     # the best checkpoint, scored on test, and the figures
-    model, _ = load_segmenter(checkpoint)
-    loss = SegmentationLoss(config.loss, current, config.ray_weight)
-    dev_score = score_segmenter(model, dev, config.max_range_m, loss, dev_ray_weights, config.eval_batch_size)
+    model, _ = load_segmenter(loop.checkpoint)
+    task.model = model
+    task.use_ground(current)
+    dev_score = task.score_dev()
     test_score = None
     evaluated = dev
     if test is not None:
-        test_score = score_segmenter(model, test, config.max_range_m, loss, ray_weights_of(test),
-                                     config.eval_batch_size)
+        test_score = score_segmenter(model, test, config.max_range_m, task.loss,
+                                     None if rays is None else rays.weights(test), config.eval_batch_size)
         evaluated = test
-    wall = time.perf_counter() - started
-    save_perception(checkpoint, model, {**metadata, **_ground_metadata(current, ground_rounds), "epoch": best[1],
-                                        "dev": _compact(dev_score), "test": _compact(test_score),
-                                        "wall_time_s": round(wall, 1)})
-    plot_segmentation_curves(history, out / "loss_curves.png", f"{config.task}, {config.loss} loss")
+    task.save(loop.best_epoch, dev_score, test=_compact(test_score), wall_time_s=round(loop.wall_time_s(), 1))
+    plot_segmentation_curves(loop.history, out / "loss_curves.png", f"{config.task}, {config.loss} loss")
     final = test_score or dev_score
     plot_confusion(np.asarray(final["confusion"]), CLASSES, out / "confusion.png",
                    f"{config.loss} ({evaluated.split}, {len(evaluated):,} frames)")
@@ -383,10 +327,8 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
         if reference_ground is not None:
             matrices = {"hand-set D": reference_ground.matrix, **matrices}
         plot_ground_matrices(matrices, CLASSES, out / "ground_matrix.png")
-    metrics = {"best_epoch": best[1], "dev": dev_score, "test": test_score, "wall_time_s": round(wall, 1),
-               "parameters": count_parameters(model)}
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1) + "\n")
-    return SegmenterResult(checkpoint, best[1], dev_score, test_score, wall, current)
+    wall = loop.write_metrics(dev_score, test_score)
+    return SegmenterResult(loop.checkpoint, loop.best_epoch, dev_score, test_score, wall, current)
 
 
 def _ground_metadata(current: GroundMatrix | None, rounds: list[dict]) -> dict:
