@@ -146,7 +146,7 @@ def test_a_killed_worker_loses_only_its_task(ray_local, tmp_path, one_thread):
 
 def test_collect_on_ray_writes_the_local_shards(ray_local, tmp_path, one_thread):
     config = CollectConfig(train_frames=40, dev_frames=20, test_frames=0, shard_rows=20, procedural_tracks=0,
-                           max_episode_steps=30)
+                           train_tracks=("sweepfield",), dev_tracks=("meadow",), max_episode_steps=30)
     make = partial(SonarAgent.load, SHIPPED_AGENT)
     local = collect(make, config, tmp_path / "local", {"path": "shipped"}, workers=1, progress=False)
     on_ray = collect(make, config, tmp_path / "ray", {"path": "shipped"}, progress=False, ray="auto")

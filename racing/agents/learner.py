@@ -17,6 +17,7 @@ import torch
 from racing.agents.checkpoint import read_checkpoint, restore_weights, save_checkpoint
 from racing.agents.policy import SonarAgent, policy_class, policy_kwargs
 from racing.agents.train import ALGORITHM_CLASSES, hyperparameters
+from racing.configuration import check_fields, non_negative, positive
 
 
 def load_model(path: str | Path):
@@ -41,6 +42,11 @@ class AgentUpdateConfig:
     vf_coef: float = 0.5
     ent_coef: float = 0.0
     max_grad_norm: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        positive(self, "clip_range", "max_grad_norm")
+        non_negative(self, "learning_rate", "vf_coef", "ent_coef")
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,8 @@ is the roll-out distance per iteration of the paper's Fig. 5; the best pair is k
 from __future__ import annotations
 
 import json
-import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +33,7 @@ from tqdm import tqdm
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.agents.train import track_sources_per_env
 from racing.atomic import atomic_write_text
+from racing.configuration import ConfigError, check_fields, non_negative, positive, require, to_dict
 from racing.coupling.messages import PredictedRays, RaysGradient
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
@@ -42,6 +42,8 @@ from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.figures import pyplot, save_figure
 from racing.perception.common.checkpoint import load_perception, save_perception
 from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
+from racing.tracks.catalog import PROCEDURAL_SPLIT, resolve_source
+from racing.tracks.errors import TrackError
 
 
 SHIPPED_COUPLED = Path(__file__).resolve().parents[2] / "models" / "coupled"  # agent.zip + perception.safetensors
@@ -57,23 +59,31 @@ class CoupledConfig:
     episode_steps: int = 6_000  # control steps before an episode is truncated
     agent: AgentUpdateConfig = field(default_factory=AgentUpdateConfig)
     perception: PerceptionUpdateConfig = field(default_factory=PerceptionUpdateConfig)
+    # the pair is scored on these after every iteration: train or procedural tracks, never dev or test
     eval_tracks: tuple[str, ...] = ("sweepfield", "procedural:1000000", "procedural:technical:1000000")
     eval_episodes: int = 1
     eval_max_laps: int = 1
     eval_max_sim_time_s: float = 1200.0
     seed: int = 0
+    torch_threads: int = 2
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "n_envs", "rollout_steps", "n_epochs", "batch_size", "eval_episodes"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, not {getattr(self, name)}")
-        for name, rate in (("agent", self.agent.learning_rate), ("perception", self.perception.learning_rate),
-                           ("eval_max_sim_time_s", self.eval_max_sim_time_s)):
-            if not (math.isfinite(rate) and rate >= 0):
-                raise ValueError(f"{name}: must be a finite number >= 0, not {rate}")
+        check_fields(self)
+        positive(self, "iterations", "n_envs", "rollout_steps", "n_epochs", "batch_size", "episode_steps",
+                 "eval_episodes", "eval_max_laps", "eval_max_sim_time_s", "torch_threads")
+        non_negative(self, "seed")
+        require(bool(self.eval_tracks), "eval_tracks", "is empty: the pair must be scored on at least one track")
+        for source in self.eval_tracks:
+            try:
+                split = resolve_source(source).split
+            except TrackError as err:
+                raise ConfigError("eval_tracks", str(err)) from None
+            require(split in ("train", PROCEDURAL_SPLIT), "eval_tracks",
+                    f"{source!r} is a {split} track; score the pair on train or procedural tracks, "
+                    "and keep dev and test held out")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return to_dict(self)
 
 
 @dataclass(frozen=True)
@@ -186,6 +196,7 @@ def train_coupled(agent_path: str | Path, perception_path: str | Path, out_dir: 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
+    torch.set_num_threads(config.torch_threads)
     torch.manual_seed(config.seed)
     agent = AgentLearner(agent_path, config.agent)
     model, perception_meta = load_perception(perception_path)

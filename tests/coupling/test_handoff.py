@@ -10,6 +10,7 @@ import torch
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.coupling.coupled import CoupledConfig, coupled_step
 from racing.coupling.messages import PredictedRays, RaysGradient
+from racing.configuration import ConfigError, from_dict
 from racing.coupling.pixel_driver import RAY_CNN_AGENT
 from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
 from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
@@ -45,7 +46,7 @@ def _sides(differentiable_exploration: bool = False):
         if isinstance(module, torch.nn.BatchNorm2d):
             torch.nn.init.uniform_(module.bias, -0.5, 0.5)
             module.running_var.uniform_(0.5, 2.0)
-    perception = PerceptionLearner(model, PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=float("inf")))
+    perception = PerceptionLearner(model, PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=1e30))  # 1e30: no clipping
     agent = AgentLearner(RAY_CNN_AGENT, AgentUpdateConfig(learning_rate=0.0))
     agent.policy.action_dist.learn_features = differentiable_exploration
     return agent, perception
@@ -112,7 +113,7 @@ def test_supervised_term_adds_the_l2_gradient_to_the_rays_to_the_handoff(batch):
     measured[:, :19] = np.random.default_rng(3).uniform(0.0, 1.0, (len(frames), 19))  # the true rays
     weight = 7.0
     agent, perception = _sides()
-    perception.config = PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=float("inf"), supervised_weight=weight)
+    perception.config = PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=1e30, supervised_weight=weight)
     actions, old = _rollout(agent, perception, frames, measured)
     params = list(perception.model.parameters())
 
@@ -128,11 +129,13 @@ def test_supervised_term_adds_the_l2_gradient_to_the_rays_to_the_handoff(batch):
 
 
 def test_supervised_term_needs_true_rays_and_a_non_negative_weight():
-    for weight in (-1.0, float("inf"), float("nan")):
-        with pytest.raises(ValueError, match="supervised_weight must be a finite number >= 0"):
+    with pytest.raises(ConfigError, match="^supervised_weight: must be at least 0, not -1.0"):
+        PerceptionUpdateConfig(supervised_weight=-1.0)
+    for weight in (float("inf"), float("nan")):
+        with pytest.raises(ConfigError, match="^supervised_weight: must be a finite number"):
             PerceptionUpdateConfig(supervised_weight=weight)
-    with pytest.raises(ValueError, match="agent: must be a finite number >= 0, not inf"):
-        CoupledConfig(agent=AgentUpdateConfig(learning_rate=float("inf")))
+    with pytest.raises(ConfigError, match="^agent.learning_rate: must be a finite number, not inf"):
+        from_dict(CoupledConfig, {"agent": {"learning_rate": float("inf")}})
     model = SonarNet(SonarNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64))
     perception = PerceptionLearner(model, PerceptionUpdateConfig(supervised_weight=1.0))
     frames = np.zeros((2, 3, 64, 64), dtype=np.uint8)

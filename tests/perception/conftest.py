@@ -6,7 +6,8 @@ from racing.agents.policy import SHIPPED_AGENT, SonarAgent
 from racing.perception.common.collect import CollectConfig, collect
 
 TINY = CollectConfig(train_frames=96, dev_frames=48, test_frames=48, shard_rows=48, procedural_tracks=2,
-                     test_tracks=("harbour",), max_episode_steps=150)
+                     train_tracks=("sweepfield",), dev_tracks=("meadow",), test_tracks=("harbour",),
+                     max_episode_steps=150)
 
 
 def collect_tiny(directory, config: CollectConfig = TINY):

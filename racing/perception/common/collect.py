@@ -22,7 +22,7 @@ import json
 import math
 import multiprocessing
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -31,10 +31,11 @@ import torch
 from tqdm import tqdm
 
 import racing
+from racing.configuration import check_fields, non_negative, positive, require, share, to_dict
 from racing.envs.track_env import TrackEnv, TrackEnvConfig
 from racing.envs.wrappers import FrameStack
 from racing.sim.sensors import ray_angles
-from racing.tracks.catalog import procedural_source, resolve_track
+from racing.tracks.catalog import procedural_source, resolve_track, tracks_in_split
 from racing.tracks.generator import STYLE_NAMES
 from racing.perception.common.checkpoint import load_perception
 from racing.perception.common.dataset import (FORMAT, FORMAT_VERSION, SPLITS, DatasetError, read_manifest, read_shard,
@@ -54,11 +55,16 @@ class Teacher(Protocol):
         """∂(mean action)/∂(observation), (N, A, D)."""
 
 
+def split_tracks(split: str) -> tuple[str, ...]:
+    """The names of the shipped tracks of ``split``, sorted: what a split's frames come from by default."""
+    return tuple(sorted(t.name for t in tracks_in_split(split)))
+
+
 @dataclass(frozen=True)
 class CollectConfig:
-    train_tracks: tuple[str, ...] = ("sweepfield",)
-    dev_tracks: tuple[str, ...] = ("meadow",)
-    test_tracks: tuple[str, ...] = ("harbour", "switchback")
+    train_tracks: tuple[str, ...] = field(default_factory=lambda: split_tracks("train"))
+    dev_tracks: tuple[str, ...] = field(default_factory=lambda: split_tracks("dev"))
+    test_tracks: tuple[str, ...] = field(default_factory=lambda: split_tracks("test"))
     procedural_tracks: int = 100  # also train on this many procedural tracks, split among the styles
     procedural_styles: tuple[str, ...] = ("flowing", "technical")  # style k takes seeds 0, 1, … of its share
     train_frames: int = 30_000
@@ -74,22 +80,23 @@ class CollectConfig:
     steer_noise_std: float = 0.1  # Gaussian noise on the applied steering
     accel_noise_std: float = 0.1  # and acceleration
     drift_probability: float = 0.01  # per control step, when not drifting already
-    drift_steps: tuple[int, int] = (10, 40)  # a drift lasts this many control steps
-    drift_steer: tuple[float, float] = (0.2, 0.6)  # and adds this much steering, to a random side
+    drift_steps: tuple[int, ...] = (10, 40)  # a drift lasts this many control steps (from, to)
+    drift_steer: tuple[float, ...] = (0.2, 0.6)  # and adds this much steering, to a random side (from, to)
     behaviour_perception: str | None = None  # DAgger: a CNN checkpoint whose rays the teacher drives on
 
     def __post_init__(self) -> None:
-        for name in ("train_frames", "dev_frames", "test_frames"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be non-negative, not {getattr(self, name)}")
-        if self.shard_rows < 1 or self.record_every < 1 or self.max_episode_steps < 1:
-            raise ValueError("shard_rows, record_every and max_episode_steps must be at least 1")
-        if self.procedural_tracks < 0:
-            raise ValueError(f"procedural_tracks must be non-negative, not {self.procedural_tracks}")
+        check_fields(self)
+        non_negative(self, "train_frames", "dev_frames", "test_frames", "procedural_tracks", "seed", "start_lateral_m",
+                     "start_yaw_deg", "steer_noise_std", "accel_noise_std")
+        positive(self, "shard_rows", "record_every", "max_episode_steps", "n_frames")
+        share(self, "drift_probability")
         unknown = [style for style in self.procedural_styles if style not in STYLE_NAMES]
-        if not self.procedural_styles or unknown:
-            raise ValueError(f"procedural_styles: give one or more of {', '.join(STYLE_NAMES)}, not "
-                             f"{list(self.procedural_styles)}")
+        require(bool(self.procedural_styles) and not unknown, "procedural_styles",
+                f"give one or more of {', '.join(STYLE_NAMES)}, not {list(self.procedural_styles)}")
+        for name in ("drift_steps", "drift_steer"):
+            low_high = getattr(self, name)
+            require(len(low_high) == 2 and 0 <= low_high[0] <= low_high[1], name,
+                    f"must be [from, to] with 0 <= from <= to, not {list(low_high)}")
 
     def sources(self, split: str) -> list[str]:
         """The track sources episodes of ``split`` are drawn from."""
@@ -106,7 +113,7 @@ class CollectConfig:
         return {"train": self.train_frames, "dev": self.dev_frames, "test": self.test_frames}[split]
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return to_dict(self)
 
 
 @dataclass(frozen=True)

@@ -15,12 +15,12 @@ not from the agent.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from racing.configuration import check_fields, non_negative, positive
 from racing.perception.sonarnet.model import SonarNet
 
 
@@ -31,8 +31,9 @@ class PerceptionUpdateConfig:
     supervised_weight: float = 0.0  # of the L2 loss to the true rays; 0 is the paper's Eq. 2 alone
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.supervised_weight) and self.supervised_weight >= 0):
-            raise ValueError(f"supervised_weight must be a finite number >= 0, not {self.supervised_weight}")
+        check_fields(self)
+        positive(self, "max_grad_norm")
+        non_negative(self, "learning_rate", "supervised_weight")
 
 
 class PerceptionLearner:
