@@ -4,15 +4,18 @@ Every config class calls :func:`check_fields` in its ``__post_init__``, which ch
 against the field's annotation (a float is a finite number, an int an integer, a tuple a
 sequence, not a string) and then the class checks its own ranges. :func:`from_dict` builds a
 config from a dict, nested tables becoming nested configs, and names the full key path in every
-error (``env.start.braking_share: must be in [0, 1], not 1.5``).
+error (``env.start.braking_share: must be in [0, 1], not 1.5``). :func:`load_config` reads a
+recipe from a TOML file and lays a command's options over it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 import types
 import typing
+from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
 from racing.errors import RacingError
@@ -154,3 +157,54 @@ def from_dict(cls: type[T], values: Mapping, prefix: str = "") -> T:
 def to_dict(instance) -> dict:
     """The nested dict :func:`from_dict` reads back (tuples become lists in JSON and TOML)."""
     return dataclasses.asdict(instance)
+
+
+def read_toml(path: str | Path) -> dict:
+    """The tables of a TOML file; a :class:`ConfigError` names a file that is missing or not TOML."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(str(path), "no such config file") from None
+    except IsADirectoryError:
+        raise ConfigError(str(path), "is a directory, not a config file") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(str(path), f"not valid TOML: {err}") from None
+
+
+def with_overrides(values: Mapping, overrides: Mapping[str, Any]) -> dict:
+    """``values`` (a nested dict) with ``overrides`` laid over it: a dotted key (``learned.rounds``)
+    reaches into a nested table, and None leaves the value as it is (an option not given)."""
+    merged = {key: dict(value) if isinstance(value, Mapping) else value for key, value in values.items()}
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        *tables, name = key.split(".")
+        table = merged
+        for depth, part in enumerate(tables):
+            inner = table.get(part)
+            if not isinstance(inner, Mapping):
+                raise ConfigError(".".join(tables[:depth + 1]), f"is not a table, so {key} cannot be set")
+            table[part] = dict(inner)
+            table = table[part]
+        table[name] = value
+    return merged
+
+
+def load_config(cls: type[T], path: str | Path | None = None, overrides: Mapping[str, Any] | None = None,
+                table: str | None = None) -> T:
+    """``cls`` from a TOML recipe, its keys at the top level or under ``[table]`` (its defaults
+    without a file), with ``overrides`` laid over it (:func:`with_overrides`): a command's options
+    over its recipe. An error in the file names the file and the key path; one in an override
+    names the key path alone, which the command maps back to its option."""
+    config = cls()
+    if path is not None:
+        values = read_toml(path)
+        prefix = f"{path}: "
+        if table is not None and table in values:
+            values, prefix = values[table], f"{path}: {table}."
+        try:
+            config = from_dict(cls, values)
+        except ConfigError as err:
+            raise err.under(prefix) from None
+    return from_dict(cls, with_overrides(to_dict(config), overrides)) if overrides else config

@@ -7,11 +7,10 @@ only training reads: the algorithm, its hyperparameters, the tracks and the book
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from racing.configuration import ConfigError, check_fields, from_dict, positive, require, to_dict
+from racing.configuration import ConfigError, check_fields, from_dict, load_config, positive, require, to_dict
 from racing.envs.track_env import TrackEnvConfig
 from racing.sim.sensors import mirror_symmetric, ray_angles
 from racing.tracks.catalog import procedural_source
@@ -122,20 +121,9 @@ class AgentConfig:
             raise err.under(f"{source}: ") from None
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "AgentConfig":
-        path = Path(path)
-        try:
-            values = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(str(path), "no such config file") from None
-        except IsADirectoryError:
-            raise ConfigError(str(path), "is a directory, not a config file") from None
-        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-            raise ConfigError(str(path), f"not valid TOML: {err}") from None
-        try:
-            return from_dict(cls, values.get("agent", values))
-        except ConfigError as err:
-            raise err.under(f"{path}: ") from None
+    def from_toml(cls, path: str | Path, overrides: dict | None = None) -> "AgentConfig":
+        """A recipe (keys at the top level or under ``[agent]``) with the command's ``overrides``."""
+        return load_config(cls, path, overrides, table="agent")
 
 
 # version 1's top-level fields that now live in the env table, by their new path

@@ -24,6 +24,7 @@ import json
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
 import torch
@@ -33,7 +34,7 @@ from tqdm import tqdm
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.agents.train import track_sources_per_env
 from racing.atomic import atomic_write_text
-from racing.configuration import ConfigError, check_fields, non_negative, positive, require, to_dict
+from racing.configuration import ConfigError, check_fields, load_config, non_negative, positive, require, to_dict
 from racing.coupling.messages import PredictedRays, RaysGradient
 from racing.coupling.pixel_driver import PixelDriver
 from racing.envs.track_env import TrackEnv
@@ -84,6 +85,12 @@ class CoupledConfig:
 
     def to_dict(self) -> dict:
         return to_dict(self)
+
+    @classmethod
+    def from_toml(cls, path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> "CoupledConfig":
+        """A recipe (keys at the top level or under ``[coupled]``; the defaults without one) with the
+        command's ``overrides`` (dotted keys for nested tables, None for an option not given)."""
+        return load_config(cls, path, overrides, table="coupled")
 
 
 @dataclass(frozen=True)

@@ -24,14 +24,14 @@ import multiprocessing
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
 import racing
-from racing.configuration import check_fields, non_negative, positive, require, share, to_dict
+from racing.configuration import check_fields, load_config, non_negative, positive, require, share, to_dict
 from racing.envs.track_env import TrackEnv, TrackEnvConfig
 from racing.envs.wrappers import FrameStack
 from racing.sim.sensors import ray_angles
@@ -114,6 +114,12 @@ class CollectConfig:
 
     def to_dict(self) -> dict:
         return to_dict(self)
+
+    @classmethod
+    def from_toml(cls, path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> "CollectConfig":
+        """A recipe (keys at the top level or under ``[collect]``; the defaults without one) with the
+        command's ``overrides`` (dotted keys for nested tables, None for an option not given)."""
+        return load_config(cls, path, overrides, table="collect")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,203 @@
+"""The perception, collect and coupled configs: checked where defined (errors name the key path),
+read from TOML recipes with a command's options laid over them, and the recipes in pipelines/ equal
+to what the pipelines' shell flags give."""
+
+import math
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from racing.configuration import ConfigError, load_config, to_dict, with_overrides
+from racing.coupling.coupled import CoupledConfig
+from racing.errors import RacingError
+from racing.perception.common.collect import CollectConfig
+from racing.perception.recipes import training_config
+from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterTrainConfig
+from racing.perception.sonarnet.train import PerceptionTrainConfig
+
+PIPELINES = Path(__file__).resolve().parents[1] / "pipelines"
+
+
+@pytest.mark.parametrize("load, overrides, message", [
+    (lambda o: training_config(None, "rays", o), {"epochs": 0}, "epochs: must be positive, not 0"),
+    (lambda o: training_config(None, "rays", o), {"weighting": "cubic"}, "weighting: must be one of uniform"),
+    (lambda o: training_config(None, "rays", o), {"learning_rate": math.inf}, "learning_rate: must be a finite number"),
+    (lambda o: training_config(None, "rays", o), {"model.encoder_channels": (8, 10**6)},
+     "model.encoder_channels: must be whole numbers from 1 to 1024"),
+    (lambda o: training_config(None, "rays", o), {"model.image_px": 60}, "model.image_px: 60 must be divisible by"),
+    (lambda o: training_config(None, "segmentation", o), {"loss": "hinge"}, "loss: must be one of ce, wasserstein"),
+    (lambda o: training_config(None, "joint", o), {"ray_weight": -1.0}, "ray_weight: must be at least 0"),
+    (lambda o: training_config(None, "segmentation", o), {"learned.rounds": 0}, "learned.rounds: must be positive"),
+    (lambda o: training_config(None, "segmentation", o), {"learned.trunk_lr_scale": -0.1},
+     "learned.trunk_lr_scale: must be at least 0"),
+    (lambda o: training_config(None, "segmentation", o), {"model.n_classes": 1}, "model.n_classes: must be a whole"),
+    (lambda o: training_config(None, "rays", o), {"loss": "ce"}, "loss: unknown key; known keys are weighting"),
+    (lambda o: CollectConfig.from_toml(None, o), {"drift_steps": (40, 10)}, "drift_steps: must be [from, to]"),
+    (lambda o: CollectConfig.from_toml(None, o), {"procedural_styles": ("curvy",)}, "procedural_styles: give one"),
+    (lambda o: CollectConfig.from_toml(None, o), {"drift_probability": 1.5}, "drift_probability: must be in [0, 1]"),
+    (lambda o: CollectConfig.from_toml(None, o), {"shard_rows": 0}, "shard_rows: must be positive"),
+    (lambda o: CollectConfig.from_toml(None, o), {"train_tracks": "sweepfield"}, "train_tracks: must be a list of"),
+    (lambda o: CoupledConfig.from_toml(None, o), {"agent.learning_rate": -1e-4}, "agent.learning_rate: must be at"),
+    (lambda o: CoupledConfig.from_toml(None, o), {"perception.max_grad_norm": 0.0},
+     "perception.max_grad_norm: must be positive"),
+    (lambda o: CoupledConfig.from_toml(None, o), {"perception.supervised_weight": math.nan},
+     "perception.supervised_weight: must be a finite number"),
+    (lambda o: CoupledConfig.from_toml(None, o), {"eval_tracks": ("meadow",)},
+     "eval_tracks: 'meadow' is a dev track; score the pair on train or procedural tracks"),
+    (lambda o: CoupledConfig.from_toml(None, o), {"eval_tracks": ("nowhere",)}, "eval_tracks: nowhere: "),
+    (lambda o: CoupledConfig.from_toml(None, o), {"iterations.first": 1}, "iterations: is not a table"),
+])
+def test_a_bad_value_is_refused_naming_its_key_path(load, overrides, message):
+    with pytest.raises(ConfigError) as caught:
+        load(overrides)
+    assert str(caught.value).startswith(message), str(caught.value)
+
+
+def test_an_error_in_a_recipe_names_the_file_table_and_key(tmp_path):
+    recipe = tmp_path / "bad.toml"
+    recipe.write_text((PIPELINES / "segmenter_wasserstein_learned.toml").read_text().replace("rounds = 3",
+                                                                                            "rounds = 0"))
+    with pytest.raises(ConfigError, match=f"^{re.escape(str(recipe))}: segnet.learned.rounds: must be positive"):
+        training_config(recipe)
+    recipe.write_text("[sonarnet]\nepochs = 'eight'\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: sonarnet.epochs: must be an integer, not 'eight'"):
+        training_config(recipe)
+    recipe.write_text("[sonarnet]\nepochs = 2\n[segnet]\nepochs = 2\n")
+    with pytest.raises(ConfigError, match=r"a training recipe holds one table, \[sonarnet\] or \[segnet\]"):
+        training_config(recipe)
+    with pytest.raises(ConfigError, match=r"^task: joint trains a segnet model, and .* is a \[sonarnet\] recipe"):
+        training_config(PIPELINES / "perception_gradient.toml", "joint")
+    recipe.write_text("seed = [")
+    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+        CollectConfig.from_toml(recipe)
+    with pytest.raises(ConfigError, match="none.toml: no such config file"):
+        CoupledConfig.from_toml(tmp_path / "none.toml")
+
+
+def test_every_error_a_user_can_meet_is_a_racing_error():
+    from racing.agents.checkpoint import CheckpointError
+    from racing.agents.sweep import SweepError
+    from racing.distributed import RayError
+    from racing.errors import TrainingDiverged
+    from racing.evaluation.telemetry import TelemetryError
+    from racing.perception.common.checkpoint import PerceptionCheckpointError
+    from racing.perception.common.dataset import DatasetError
+    from racing.perception.segmentation.wasserstein import GroundMatrixError
+    from racing.tracks.errors import TrackError
+
+    for error in (ConfigError, TrackError, CheckpointError, PerceptionCheckpointError, DatasetError, TelemetryError,
+                  SweepError, RayError, GroundMatrixError, TrainingDiverged):
+        assert issubclass(error, RacingError), error
+
+
+def _toml(values: dict, table: str = "") -> str:
+    """A nested dict of config values as TOML (None values are left out: they are the defaults here)."""
+    def literal(value):
+        if isinstance(value, bool):
+            return "true" if value else "false"
+        if isinstance(value, (tuple, list)):
+            return "[" + ", ".join(literal(v) for v in value) + "]"
+        return repr(value) if isinstance(value, float) else f'"{value}"' if isinstance(value, str) else str(value)
+
+    lines = [f"[{table}]"] if table else []
+    lines += [f"{key} = {literal(value)}" for key, value in values.items() if value is not None
+              and not isinstance(value, dict)]
+    for key, value in values.items():
+        if isinstance(value, dict):
+            lines += ["", _toml(value, f"{table}.{key}" if table else key)]
+    return "\n".join(lines)
+
+
+@pytest.mark.parametrize("config, table", [
+    (PerceptionTrainConfig(weighting="uniform", epochs=3, learning_rate=2.5e-4, mirror=False), "sonarnet"),
+    (SegmenterTrainConfig(task="joint", loss="wasserstein-learned", ray_weight=10.0,
+                          learned=LearnedGroundConfig(rounds=2, rl_track="meadow")), "segnet"),
+    (CollectConfig(train_tracks=("sweepfield",), procedural_styles=("circuit",), drift_steer=(0.1, 0.3)), None),
+    (CoupledConfig(iterations=3, eval_tracks=("procedural:7",)), None),
+])
+def test_toml_round_trip(config, table, tmp_path):
+    path = tmp_path / "recipe.toml"
+    path.write_text(_toml(to_dict(config), table or ""))
+    again = training_config(path) if table else load_config(type(config), path)
+    assert again == config
+
+
+def _shell_commands(script: str, command: str) -> list[list[str]]:
+    """The arguments of every ``racing COMMAND`` line of a pipelines/*.sh script (continuations joined)."""
+    text = (PIPELINES / script).read_text().replace("\\\n", " ")
+    return [shlex.split(line.strip())[2:] for line in text.splitlines()
+            if line.strip().startswith(f"racing {command} ")]
+
+
+def _flags(args: list[str]) -> dict[str, str | None]:
+    flags, k = {}, 0
+    while k < len(args):
+        takes_value = k + 1 < len(args) and not args[k + 1].startswith("--")
+        flags[args[k]] = args[k + 1] if takes_value else None
+        k += 2 if takes_value else 1
+    return flags
+
+
+# each option of the three commands → its config key and type; options that are paths stay options
+TRAIN_PERCEPTION = {"--weighting": ("weighting", str), "--epochs": ("epochs", int), "--batch-size": ("batch_size", int),
+                    "--lr": ("learning_rate", float), "--seed": ("seed", int), "--threads": ("torch_threads", int),
+                    "--max-train-frames": ("max_train_frames", int), "--loss": ("loss", str),
+                    "--rounds": ("learned.rounds", int), "--rl-steps": ("learned.rl_steps", int)}
+COLLECT = {"--seed": ("seed", int), "--procedural-tracks": ("procedural_tracks", int),
+           "--procedural-style": ("procedural_styles", lambda v: tuple(v.split("+"))),
+           "--train-frames": ("train_frames", int), "--dev-frames": ("dev_frames", int),
+           "--test-frames": ("test_frames", int), "--shard-rows": ("shard_rows", int)}
+TRAIN_COUPLED = {"--iterations": ("iterations", int), "--rollout-steps": ("rollout_steps", int),
+                 "--seed": ("seed", int), "--agent-lr": ("agent.learning_rate", float),
+                 "--perception-lr": ("perception.learning_rate", float), "--threads": ("torch_threads", int),
+                 "--eval-tracks": ("eval_tracks", lambda v: tuple(v.split(",")))}
+PATHS = {"--agent", "--out", "--data", "--init", "--ground-matrix", "--task"}
+
+
+def _overrides(args: list[str], options: dict) -> tuple[dict, dict]:
+    flags = _flags(args)
+    assert not set(flags) - set(options) - PATHS, f"options without a config key: {set(flags) - set(options) - PATHS}"
+    return {options[f][0]: options[f][1](v) for f, v in flags.items() if f in options}, flags
+
+
+@pytest.mark.parametrize("recipe, script, out", [
+    ("perception_uniform.toml", "perception.sh", "runs/perception-uniform"),
+    ("perception_heuristic.toml", "perception.sh", "runs/perception-heuristic"),
+    ("perception_gradient.toml", "perception.sh", "runs/perception-gradient"),
+    ("segmenter_ce_pretrain.toml", "segmenter_ce.sh", "runs/segmenter-ce-pretrain"),
+    ("segmenter_ce.toml", "segmenter_ce.sh", "runs/segmenter-ce"),
+    ("segmenter_wasserstein.toml", "segmenter_wasserstein.sh", "runs/segmenter-wasserstein"),
+    ("segmenter_wasserstein_learned.toml", "segmenter_wasserstein_learned.sh", "runs/segmenter-wasserstein-learned"),
+])
+def test_training_recipes_are_the_pipelines_flags(recipe, script, out):
+    weighting = out.removeprefix("runs/perception-")
+    commands = [[a.replace("$weighting", weighting) for a in args]
+                for args in _shell_commands(script, "train-perception")]
+    [args] = [a for a in commands if _flags(a)["--out"] == out]
+    overrides, flags = _overrides(args, TRAIN_PERCEPTION)
+    task = flags.get("--task", "rays")
+    # train-perception's defaults are the configs' but for the segmenter's epochs; every recipe sets them
+    assert "epochs" in overrides
+    assert training_config(PIPELINES / recipe) == training_config(None, task, overrides)
+    assert training_config(PIPELINES / recipe, task) == training_config(PIPELINES / recipe)
+
+
+def test_collect_and_coupled_recipes_are_the_pipelines_flags():
+    for script in ("perception.sh", "segmenter_ce.sh"):
+        [args] = _shell_commands(script, "collect")
+        assert CollectConfig.from_toml(PIPELINES / "collect.toml") == CollectConfig(**_overrides(args, COLLECT)[0])
+    [args] = _shell_commands("coupled.sh", "train-coupled")
+    overrides, _ = _overrides(args, TRAIN_COUPLED)
+    assert CoupledConfig.from_toml(PIPELINES / "coupled.toml") == CoupledConfig.from_toml(None, overrides)
+
+
+def test_options_override_a_recipe_and_none_leaves_its_value():
+    recipe = PIPELINES / "segmenter_wasserstein_learned.toml"
+    config = training_config(recipe, None, {"epochs": 2, "learned.rl_steps": 0, "seed": None})
+    assert (config.epochs, config.learned.rl_steps, config.learned.rounds, config.seed) == (2, 0, 3, 0)
+    assert training_config(recipe, None, {"task": "joint"}).task == "joint"
+    coupled = CoupledConfig.from_toml(PIPELINES / "coupled.toml", {"perception.supervised_weight": 0.5})
+    assert coupled.perception.supervised_weight == 0.5 and coupled.perception.learning_rate == 1e-5
+    assert with_overrides({"a": {"b": 1}}, {"a.b": 2, "c": None}) == {"a": {"b": 2}}
