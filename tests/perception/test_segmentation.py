@@ -15,6 +15,8 @@ from racing.perception.segmentation.model import CLASSES, SegNet, SegNetConfig, 
 from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
 from racing.perception.segmentation.wasserstein import load_ground_matrix
 
+from tests.perception.conftest import REFERENCE, assert_trained_as_recorded
+
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = SegNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64)
 QUICK = SegmenterTrainConfig(epochs=2, batch_size=32, max_train_frames=64, torch_threads=1, eval_batch_size=64,
@@ -58,6 +60,23 @@ def test_the_shipped_ray_cnns_load_and_predict_as_before():
             load_segmenter(ROOT / "models" / f"perception-{weighting}" / "perception.safetensors")
 
 
+def test_the_shipped_segmenters_give_the_logits_recorded_before_the_shared_trunk():
+    """models/segmenter-*: bit for bit the logits of the commit before SonarNet and SegNet shared one trunk
+    (on one thread, as recorded)."""
+    frames = np.random.default_rng(REFERENCE["frames_seed"]).integers(0, 256, REFERENCE["frames_shape"], dtype=np.uint8)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for name in ("segmenter-ce", "segmenter-wasserstein", "segmenter-wasserstein-learned"):
+            model, _ = load_segmenter(ROOT / "models" / name / "perception.safetensors")
+            with torch.no_grad():
+                logits = model(torch.from_numpy(frames)).logits
+            assert logits[:, :, ::8, ::8].flatten().tolist() == REFERENCE[name]["logits_every_8th_px"], name
+            assert float(logits.double().sum()) == REFERENCE[name]["logits_sum"], name
+    finally:
+        torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def ce(tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("segmenter-ce")
@@ -84,6 +103,7 @@ def test_ce_training_writes_checkpoint_figures_and_reproducible_scores(ce, tiny_
 
 
 def test_same_seed_same_weights(ce, tiny_dataset, tmp_path):
+    assert_trained_as_recorded(ce[0].checkpoint, load_segmenter, "train_segmenter_ce")
     again = train_segmenter(tiny_dataset, tmp_path, QUICK, **quiet)
     a, _ = load_segmenter(ce[0].checkpoint)
     b, _ = load_segmenter(again.checkpoint)
@@ -95,6 +115,7 @@ def test_wasserstein_fine_tunes_from_ce_and_ships_its_ground_matrix(ce, tiny_dat
     ground = load_ground_matrix(GROUND)
     config = replace(QUICK, loss="wasserstein", epochs=1, learning_rate=3e-4)
     result = train_segmenter(tiny_dataset, tmp_path, config, ground=ground, init=ce[0].checkpoint, **quiet)
+    assert_trained_as_recorded(result.checkpoint, load_segmenter, "train_segmenter_wasserstein")
     _, metadata = load_segmenter(result.checkpoint)
     assert metadata["loss"] == "wasserstein" and metadata["init"] == str(ce[0].checkpoint)
     assert np.array_equal(np.asarray(metadata["ground_matrix"]["matrix"]), ground.matrix)
@@ -106,6 +127,7 @@ def test_wasserstein_fine_tunes_from_ce_and_ships_its_ground_matrix(ce, tiny_dat
 
 def test_joint_training_predicts_rays_and_is_scored_on_them(tiny_dataset, tmp_path):
     result = train_segmenter(tiny_dataset, tmp_path, replace(QUICK, task="joint", epochs=1), **quiet)
+    assert_trained_as_recorded(result.checkpoint, load_segmenter, "train_segmenter_joint")
     assert result.test["ray_mae_m"] > 0 and len(result.test["per_ray_mae_m"]) == 19
     model, metadata = load_segmenter(result.checkpoint)
     assert model.config.n_rays == 19 and metadata["task"] == "joint" and len(metadata["ray_angles_deg"]) == 19
@@ -121,6 +143,7 @@ def test_learned_ground_matrix_alternates_actor_critic_and_feature_distances(ce,
     config = replace(QUICK, loss="wasserstein-learned", epochs=1, learned=learned)
     result = train_segmenter(tiny_dataset, tmp_path, config, init=ce[0].checkpoint,
                              reference_ground=load_ground_matrix(GROUND), **quiet)
+    assert_trained_as_recorded(result.checkpoint, load_segmenter, "train_segmenter_wasserstein_learned")
     rounds = json.loads((tmp_path / "ground_rounds.json").read_text())
     assert [r["kappa"] for r in rounds] == [10.0, 0.0]
     for r in rounds:

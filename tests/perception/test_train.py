@@ -13,6 +13,8 @@ from racing.configuration import ConfigError
 from racing.errors import TrainingDiverged
 from racing.perception.sonarnet.train import PerceptionTrainConfig, predict, train_perception
 
+from tests.perception.conftest import assert_trained_as_recorded
+
 SMALL = SonarNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=64)
 
 
@@ -43,6 +45,7 @@ def test_training_writes_the_best_checkpoint_figures_and_metrics(trained, tiny_d
 
 def test_same_seed_same_weights(trained, tiny_dataset, tmp_path):
     result, _ = trained
+    assert_trained_as_recorded(result.checkpoint, load_perception, "train_sonarnet")
     config = PerceptionTrainConfig(weighting="gradient", epochs=2, batch_size=32, model=SMALL, torch_threads=1)
     again = train_perception(tiny_dataset, tmp_path, config, progress=False, log=lambda line: None)
     a, _ = load_perception(result.checkpoint)
