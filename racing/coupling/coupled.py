@@ -83,9 +83,6 @@ class CoupledConfig:
                     f"{source!r} is a {split} track; score the pair on train or procedural tracks, "
                     "and keep dev and test held out")
 
-    def to_dict(self) -> dict:
-        return to_dict(self)
-
     @classmethod
     def from_toml(cls, path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> "CoupledConfig":
         """A recipe (keys at the top level or under ``[coupled]``; the defaults without one) with the
@@ -212,7 +209,7 @@ def train_coupled(agent_path: str | Path, perception_path: str | Path, out_dir: 
     sources = track_sources_per_env(replace(agent.agent_config, n_envs=config.n_envs))
     kept_meta = {k: v for k, v in perception_meta.items() if k not in ("format", "format_version", "racing_version",
                                                                        "model")}
-    provenance = {"agent": str(agent_path), "perception": str(perception_path), "config": config.to_dict()}
+    provenance = {"agent": str(agent_path), "perception": str(perception_path), "config": to_dict(config)}
 
     def save(directory: Path, iteration: int, steps: int, entry: dict) -> tuple[Path, Path]:
         record = {"coupled": {**provenance, "iteration": iteration, "steps": steps, "eval": entry}}

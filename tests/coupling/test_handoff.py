@@ -46,7 +46,8 @@ def _sides(differentiable_exploration: bool = False):
         if isinstance(module, torch.nn.BatchNorm2d):
             torch.nn.init.uniform_(module.bias, -0.5, 0.5)
             module.running_var.uniform_(0.5, 2.0)
-    perception = PerceptionLearner(model, PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=1e30))  # 1e30: no clipping
+    # max_grad_norm 1e30: no clipping
+    perception = PerceptionLearner(model, PerceptionUpdateConfig(learning_rate=0.0, max_grad_norm=1e30))
     agent = AgentLearner(RAY_CNN_AGENT, AgentUpdateConfig(learning_rate=0.0))
     agent.policy.action_dist.learn_features = differentiable_exploration
     return agent, perception

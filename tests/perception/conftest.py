@@ -3,7 +3,6 @@ from functools import partial
 from pathlib import Path
 
 import pytest
-import torch
 
 from racing.agents.policy import SHIPPED_AGENT, SonarAgent
 from racing.perception.common.collect import CollectConfig, collect

@@ -27,6 +27,7 @@ from torch import nn
 
 import racing
 from racing.atomic import atomic_path
+from racing.configuration import from_dict, to_dict
 from racing.errors import RacingError
 
 FORMAT = "racing-perception"
@@ -46,13 +47,13 @@ class PerceptionCheckpointError(RacingError, ValueError):
 
 @dataclass(frozen=True)
 class Architecture:
-    """How a checkpoint of one architecture is rebuilt: ``build`` makes the untrained model from
-    the header's ``model`` config (raising ``ValueError``, ``KeyError`` or ``TypeError`` on a bad
-    one), and ``problem`` says what else in the header this code cannot use, or None."""
+    """How a checkpoint of one architecture is rebuilt: ``model`` of ``config``, the header's
+    ``model`` table; ``problem`` says what else in the header this code cannot use, or None."""
 
     name: str
     describes: str  # what such a checkpoint holds, for messages: "a ray CNN (SonarNet)"
-    build: Callable[[dict], nn.Module]
+    model: Callable  # the model of a config
+    config: type  # the model config's class, read from the header by racing.configuration.from_dict
     problem: Callable[[dict], str | None] = lambda metadata: None
 
 
@@ -71,7 +72,7 @@ def save_perception(path: str | Path, model: nn.Module, metadata: dict) -> None:
     if not all(bool(torch.isfinite(v.float()).all()) for v in state.values()):
         raise PerceptionCheckpointError(f"{path}: refusing to write non-finite weights")
     header = {"format": FORMAT, "format_version": FORMAT_VERSION, "racing_version": racing.__version__,
-              "model": model.config.to_dict(), **metadata}
+              "model": to_dict(model.config), **metadata}
     with atomic_path(path) as tmp:
         save_file(state, tmp, metadata={"racing": json.dumps(header)})
 
@@ -111,7 +112,7 @@ def load_perception(path: str | Path, expected: str = DEFAULT_ARCHITECTURE) -> t
     if found != expected:
         raise PerceptionCheckpointError(f"{path}: {architecture(found).describes} checkpoint, not {wanted.describes}")
     try:
-        model = wanted.build(metadata["model"])
+        model = wanted.model(from_dict(wanted.config, metadata["model"]))
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise PerceptionCheckpointError(f"{path}: unusable model config ({err})") from None
     problem = wanted.problem(metadata)

@@ -112,9 +112,6 @@ class CollectConfig:
     def frames(self, split: str) -> int:
         return {"train": self.train_frames, "dev": self.dev_frames, "test": self.test_frames}[split]
 
-    def to_dict(self) -> dict:
-        return to_dict(self)
-
     @classmethod
     def from_toml(cls, path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> "CollectConfig":
         """A recipe (keys at the top level or under ``[collect]``; the defaults without one) with the
@@ -308,7 +305,7 @@ def collect(make_teacher: Callable[[], Teacher], config: CollectConfig, out_dir:
     _behaviour_model(config, angles)  # fail now, not in a worker
     n_actions = 2 if teacher.env_config.action == "steer_accel" else 3
     header = {"format": FORMAT, "format_version": FORMAT_VERSION, "racing_version": racing.__version__,
-              "config": config.to_dict(), "teacher": teacher_info, "ray_angles_deg": angles,
+              "config": to_dict(config), "teacher": teacher_info, "ray_angles_deg": angles,
               "n_actions": n_actions, "image_px": teacher.env_config.camera.width_px}
     header = json.loads(json.dumps(header))  # tuples as lists, as they come back from the file
     shards: list[dict] = []

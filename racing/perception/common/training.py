@@ -23,6 +23,7 @@ from tqdm import tqdm
 from racing.atomic import atomic_write_text
 from racing.configuration import non_negative, positive, require
 from racing.errors import TrainingDiverged
+from racing.perception.common import checkpoint
 from racing.perception.common.dataset import DatasetError, PerceptionData, load_splits, random_subset, read_manifest
 from racing.perception.common.encoder import count_parameters
 from racing.perception.common.weighting import WEIGHTINGS, mean_steer_sensitivity, sample_weights
@@ -93,6 +94,18 @@ def ray_weighting(config, data: TrainingData, mirror: bool) -> RayWeighting:
         raise DatasetError(f"{data.dirs[0]}: {err}") from None
 
 
+def initial_model(architecture: str, config, init: str | Path | None) -> torch.nn.Module:
+    """A model of ``config``: fresh (seeded) weights, or those of the checkpoint ``init``, whose
+    model must be of ``config`` (the data's frames and rays)."""
+    if init is None:
+        return checkpoint.architecture(architecture).model(config)
+    model, _ = checkpoint.load_perception(init, architecture)
+    if model.config != config:
+        raise DatasetError(f"--init {init}: {checkpoint.architecture(architecture).describes} of {model.config}, "
+                           f"not the {config} this data needs")
+    return model
+
+
 def mirror_index(angles_deg) -> np.ndarray:
     """The ray order of the mirror image (angles must be symmetric about 0)."""
     angles = np.asarray(angles_deg)
@@ -134,6 +147,15 @@ class EpochTask(Protocol):
 
     def save(self, epoch: int, score: dict) -> None:
         """Write the checkpoint of the current weights, best so far on dev."""
+
+
+@dataclass(frozen=True)
+class TrainingResult:
+    checkpoint: Path  # the best-on-dev weights
+    best_epoch: int
+    dev: dict  # its scores
+    test: dict | None
+    wall_time_s: float
 
 
 class TrainingLoop:

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from racing.configuration import from_dict, require, to_dict
+from racing.configuration import require
 from racing.perception.common.checkpoint import Architecture, load_perception
 from racing.perception.common.encoder import SegNetTrunk, check_trunk_fields
 from racing.sim.world import Surface
@@ -50,13 +50,6 @@ class SegNetConfig:
         require(not self.n_rays or len(self.encoder_channels) > RAY_BRANCH_STAGE, "encoder_channels",
                 f"a ray head needs at least {RAY_BRANCH_STAGE + 1} encoder stages")
 
-    def to_dict(self) -> dict:
-        return to_dict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict) -> "SegNetConfig":
-        return from_dict(cls, values)
-
 
 class SegOutput(NamedTuple):
     logits: torch.Tensor  # (N, classes, H, W)
@@ -70,7 +63,8 @@ class SegNet(SegNetTrunk):
     def __init__(self, config: SegNetConfig = SegNetConfig()) -> None:
         super().__init__(config)
         self.decoder = self.build_decoder(len(config.encoder_channels))
-        self.classifier = nn.Conv2d(self.widths[1], config.n_classes, 1)  # linear: the "last convolutional layer" of §3.2
+        # linear: the "last convolutional layer" of §3.2
+        self.classifier = nn.Conv2d(self.widths[1], config.n_classes, 1)
         self.ray_head = self.build_ray_head(RAY_BRANCH_STAGE, config.n_rays) if config.n_rays else None
 
     def forward(self, frames: torch.Tensor) -> SegOutput:
@@ -93,8 +87,7 @@ def _classes_problem(metadata: dict) -> str | None:
     return None
 
 
-CHECKPOINT = Architecture(ARCHITECTURE, "a segmenter (SegNet)", lambda model: SegNet(SegNetConfig.from_dict(model)),
-                          _classes_problem)
+CHECKPOINT = Architecture(ARCHITECTURE, "a segmenter (SegNet)", SegNet, SegNetConfig, _classes_problem)
 
 
 def load_segmenter(path: str | Path) -> tuple[SegNet, dict]:

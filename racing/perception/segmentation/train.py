@@ -30,11 +30,11 @@ import torch.nn.functional as F
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, non_negative, positive, require, to_dict
 from racing.perception.common.checkpoint import save_perception
-from racing.perception.common.dataset import DatasetError, PerceptionData
+from racing.perception.common.dataset import PerceptionData
 from racing.perception.common.encoder import count_parameters
-from racing.perception.common.training import (RayWeighting, TrainingLoop, check_training_fields, draw_flips,
-                                               load_training_data, mirrored, mirrored_rays, ray_weighting,
-                                               seed_training)
+from racing.perception.common.training import (RayWeighting, TrainingLoop, TrainingResult, check_training_fields,
+                                               draw_flips, initial_model, load_training_data, mirrored, mirrored_rays,
+                                               ray_weighting, seed_training)
 from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores
 from racing.perception.segmentation.model import (ARCHITECTURE, CLASSES, SegNet, SegNetConfig, load_segmenter,
                                                   predict_segmentation)
@@ -93,18 +93,10 @@ class SegmenterTrainConfig:
         check_training_fields(self)
         non_negative(self, "ray_weight")
 
-    def to_dict(self) -> dict:
-        return to_dict(self)
-
 
 @dataclass(frozen=True)
-class SegmenterResult:
-    checkpoint: Path
-    best_epoch: int
-    dev: dict
-    test: dict | None
-    wall_time_s: float
-    ground: GroundMatrix | None
+class SegmenterResult(TrainingResult):
+    ground: GroundMatrix | None  # the D of the last round (learned), the hand-set one, or None (CE)
 
 
 class SegmentationLoss:
@@ -209,7 +201,8 @@ class _SegmenterEpochs:
         target = torch.from_numpy(self.train.sonar[rows])
         weight = torch.from_numpy(self.train_weights[rows])
         if flip is not None:
-            target, weight = mirrored_rays(flip, target, self.rays.mirror), mirrored_rays(flip, weight, self.rays.mirror)
+            order = self.rays.mirror
+            target, weight = mirrored_rays(flip, target, order), mirrored_rays(flip, weight, order)
         return loss + self.config.ray_weight * self.loss.rays(output.rays, target, weight)
 
     def score_dev(self) -> dict:
@@ -226,8 +219,9 @@ class _SegmenterEpochs:
         return f"dev mIoU {score['miou']:.4f}  severe {'-' if severe is None else f'{severe:.5f}'}{rays}"
 
     def save(self, epoch: int, score: dict, **more) -> None:
-        save_perception(self.checkpoint, self.model, {**self.metadata, **_ground_metadata(self.ground, self.ground_rounds),
-                                                      "epoch": epoch, "dev": _compact(score), **more})
+        ground = _ground_metadata(self.ground, self.ground_rounds)
+        save_perception(self.checkpoint, self.model, {**self.metadata, **ground, "epoch": epoch, "dev": _compact(score),
+                                                      **more})
 
 
 def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | Path, config: SegmenterTrainConfig,
@@ -251,12 +245,7 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
     model_config = replace(config.model, n_frames=train.frames.shape[1], image_px=train.frames.shape[2],
                            n_rays=len(angles) if joint else 0)
     rays = ray_weighting(config, data, config.mirror) if joint else None
-    if init is None:
-        model = SegNet(model_config)
-    else:
-        model, _ = load_segmenter(init)
-        if model.config != model_config:
-            raise DatasetError(f"--init {init}: a segmenter of {model.config}, not the {model_config} this task needs")
+    model = initial_model(ARCHITECTURE, model_config, init)
     learned = config.loss == "wasserstein-learned"
     rounds = config.learned.rounds if learned else 1
     kappas = kappa_schedule(rounds) if learned else [None]
@@ -264,7 +253,7 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
         f"train, {len(dev):,} dev{f', {len(test):,} test' if test is not None else ''} frames; {config.loss} loss"
         f"{f', {rounds} rounds' if learned else ''}")
     metadata = {"architecture": ARCHITECTURE, "task": config.task, "loss": config.loss, "classes": list(CLASSES),
-                "train": config.to_dict(), "ray_angles_deg": list(angles) if joint else None,
+                "train": to_dict(config), "ray_angles_deg": list(angles) if joint else None,
                 "weighting": config.weighting if joint else None,
                 "mean_steer_sensitivity": None if rays is None else rays.mean_steer_sensitivity,
                 "init": None if init is None else str(init),

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from racing.configuration import from_dict, require, to_dict
+from racing.configuration import require
 from racing.perception.common.checkpoint import Architecture
 from racing.perception.common.encoder import SegNetTrunk, check_trunk_fields
 
@@ -38,13 +38,6 @@ class SonarNetConfig:
         require(1 <= self.decoder_stages <= stages, "decoder_stages",
                 f"must be 1..{stages}, not {self.decoder_stages}")
 
-    def to_dict(self) -> dict:
-        return to_dict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict) -> "SonarNetConfig":
-        return from_dict(cls, values)
-
 
 class SonarNet(SegNetTrunk):
     """Frames (N, 3, 64, 64), uint8 or float in [0, 255], to rays (N, 19) in [0, 1]."""
@@ -61,4 +54,4 @@ class SonarNet(SegNetTrunk):
         return torch.sigmoid(self.head(x))
 
 
-CHECKPOINT = Architecture(ARCHITECTURE, "a ray CNN (SonarNet)", lambda model: SonarNet(SonarNetConfig.from_dict(model)))
+CHECKPOINT = Architecture(ARCHITECTURE, "a ray CNN (SonarNet)", SonarNet, SonarNetConfig)

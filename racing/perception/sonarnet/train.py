@@ -19,14 +19,14 @@ import torch
 
 from racing.configuration import check_fields, to_dict
 from racing.perception.common.checkpoint import load_perception, save_perception
-from racing.perception.common.dataset import DatasetError, PerceptionData
+from racing.perception.common.dataset import PerceptionData
 from racing.perception.common.encoder import count_parameters
-from racing.perception.common.training import (RayWeighting, TrainingLoop, check_training_fields, draw_flips,
-                                               load_training_data, mirrored, mirrored_rays, ray_weighting,
-                                               seed_training)
+from racing.perception.common.training import (RayWeighting, TrainingLoop, TrainingResult, check_training_fields,
+                                               draw_flips, initial_model, load_training_data, mirrored, mirrored_rays,
+                                               ray_weighting, seed_training)
 from racing.perception.common.weighting import STEER
 from racing.perception.plots import plot_loss_curves, plot_ray_errors, plot_sample
-from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
+from racing.perception.sonarnet.model import ARCHITECTURE, SonarNet, SonarNetConfig
 
 
 @dataclass(frozen=True)
@@ -48,18 +48,6 @@ class PerceptionTrainConfig:
     def __post_init__(self) -> None:
         check_fields(self)
         check_training_fields(self)
-
-    def to_dict(self) -> dict:
-        return to_dict(self)
-
-
-@dataclass(frozen=True)
-class PerceptionResult:
-    checkpoint: Path
-    best_epoch: int
-    dev: dict
-    test: dict | None
-    wall_time_s: float
 
 
 def predict(model: SonarNet, frames: np.ndarray, batch_size: int = 256) -> np.ndarray:
@@ -102,7 +90,8 @@ class _RayEpochs:
         if self.rays.mirror is not None:
             flip = draw_flips(rng, len(rows))
             frames = mirrored(flip, frames)
-            target, weight = mirrored_rays(flip, target, self.rays.mirror), mirrored_rays(flip, weight, self.rays.mirror)
+            order = self.rays.mirror
+            target, weight = mirrored_rays(flip, target, order), mirrored_rays(flip, weight, order)
         return (weight * (self.model(frames) - target) ** 2).mean()
 
     def score_dev(self) -> dict:
@@ -120,7 +109,7 @@ class _RayEpochs:
 
 
 def train_perception(data_dir: str | Path | Sequence[str | Path], out_dir: str | Path, config: PerceptionTrainConfig,
-                     progress: bool = True, log=print, init: str | Path | None = None) -> PerceptionResult:
+                     progress: bool = True, log=print, init: str | Path | None = None) -> TrainingResult:
     """Train on one dataset or the aggregate of several (DAgger's rounds), from fresh weights or
     from the checkpoint ``init``; the best-on-dev checkpoint goes to ``out_dir``."""
     out = Path(out_dir)
@@ -132,15 +121,10 @@ def train_perception(data_dir: str | Path | Sequence[str | Path], out_dir: str |
     model_config = replace(config.model, n_rays=len(angles), n_frames=train.frames.shape[1],
                            image_px=train.frames.shape[2])
     rays = ray_weighting(config, data, config.mirror)
-    if init is None:
-        model = SonarNet(model_config)
-    else:
-        model, _ = load_perception(init)
-        if model.config != model_config:
-            raise DatasetError(f"--init {init}: a CNN of {model.config}, not the {model_config} this data needs")
+    model = initial_model(ARCHITECTURE, model_config, init)
     log(f"SonarNet {count_parameters(model):,} parameters; {len(train):,} train, {len(dev):,} dev"
         f"{f', {len(test):,} test' if test is not None else ''} samples; {config.weighting} weighting")
-    metadata = {"train": config.to_dict(), "weighting": config.weighting, "ray_angles_deg": list(angles),
+    metadata = {"train": to_dict(config), "weighting": config.weighting, "ray_angles_deg": list(angles),
                 "mean_steer_sensitivity": rays.mean_steer_sensitivity, "init": None if init is None else str(init),
                 "dataset": {"path": [str(d) for d in data.dirs], "teacher": data.manifests[0].get("teacher"),
                             "behaviour_perception": [m["config"].get("behaviour_perception") for m in data.manifests],
@@ -172,4 +156,4 @@ def train_perception(data_dir: str | Path | Sequence[str | Path], out_dir: str |
                 float(evaluated.teacher_action[sample, STEER]), angles, out / "sample.png", config.max_range_m,
                 f"{evaluated.track[sample]} ({evaluated.split}), sample {sample}")
     wall = loop.write_metrics(dev_score, test_score)
-    return PerceptionResult(loop.checkpoint, loop.best_epoch, dev_score, test_score, wall)
+    return TrainingResult(loop.checkpoint, loop.best_epoch, dev_score, test_score, wall)
