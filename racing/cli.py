@@ -813,7 +813,7 @@ def plot_weightings_command(
 ) -> None:
     """Draw the uniform, heuristic and gradient loss weightings over the ray angles (the paper's Fig. 4)."""
     from racing.perception.common.dataset import DatasetError, load_split
-    from racing.perception.plots import plot_weightings
+    from racing.perception.sonarnet.plots import plot_weightings
 
     try:
         dataset = load_split(data, split)

@@ -159,7 +159,7 @@ def test_perception_commands_name_bad_inputs(tmp_path):
     result = runner.invoke(app, ["train-perception", "--data", str(tmp_path)])
     assert result.exit_code == 2 and "no manifest" in result.output
     result = runner.invoke(app, ["train-perception", "--data", str(tmp_path), "--weighting", "cubic"])
-    assert result.exit_code == 2 and "weighting must be one of" in result.output
+    assert result.exit_code == 2 and "weighting: must be one of" in result.output
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"\x00" * 10)
     result = runner.invoke(app, ["evaluate", "--driver", "pixels", "--perception", str(bad), "--tracks", "meadow"])

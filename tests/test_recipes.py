@@ -178,8 +178,7 @@ def test_training_recipes_are_the_pipelines_flags(recipe, script, out):
     [args] = [a for a in commands if _flags(a)["--out"] == out]
     overrides, flags = _overrides(args, TRAIN_PERCEPTION)
     task = flags.get("--task", "rays")
-    # train-perception's defaults are the configs' but for the segmenter's epochs; every recipe sets them
-    assert "epochs" in overrides
+    # the configs' defaults are train-perception's, so the flags given are all that differ
     assert training_config(PIPELINES / recipe) == training_config(None, task, overrides)
     assert training_config(PIPELINES / recipe, task) == training_config(PIPELINES / recipe)
 

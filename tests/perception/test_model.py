@@ -60,3 +60,17 @@ def test_batch_norm_folds_into_the_convolutions_without_changing_the_outputs(arc
     if architecture == "segnet":
         before, after = before.logits, after.logits
     torch.testing.assert_close(after, before, rtol=1e-3, atol=1e-3)  # float rounding; a wrong fold is off by O(0.1)
+
+
+def test_the_common_core_imports_no_model_above_it():
+    """common/ reads every architecture's checkpoints, and imports the model's module only when it reads one."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import racing.perception.common.checkpoint, racing.perception.common.collect, "
+            "racing.perception.common.dataset, racing.perception.common.encoder, racing.perception.common.training, "
+            "racing.perception.common.weighting; "
+            "print(sorted(m for m in sys.modules if m.startswith('racing.perception.') "
+            "and not m.startswith('racing.perception.common')))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert run.stdout.strip() == "[]"

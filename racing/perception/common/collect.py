@@ -24,7 +24,7 @@ import multiprocessing
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Protocol
 
 import numpy as np
 import torch
@@ -40,7 +40,9 @@ from racing.tracks.generator import STYLE_NAMES
 from racing.perception.common.checkpoint import load_perception
 from racing.perception.common.dataset import (FORMAT, FORMAT_VERSION, SPLITS, DatasetError, read_manifest, read_shard,
                                        shard_arrays_spec, write_manifest, write_shard)
-from racing.perception.sonarnet.model import SonarNet
+
+if TYPE_CHECKING:  # DAgger's behaviour CNN; common imports no model at run time
+    from racing.perception.sonarnet.model import SonarNet
 
 
 class Teacher(Protocol):

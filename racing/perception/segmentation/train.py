@@ -70,7 +70,7 @@ class LearnedGroundConfig:
 class SegmenterTrainConfig:
     task: str = "segmentation"
     loss: str = "ce"
-    epochs: int = 6  # wasserstein-learned: per round
+    epochs: int = 10  # wasserstein-learned: per round
     batch_size: int = 64
     learning_rate: float = 1e-3  # peak; cosine-annealed to 0 over the run
     weight_decay: float = 1e-4

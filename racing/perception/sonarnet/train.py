@@ -25,7 +25,7 @@ from racing.perception.common.training import (RayWeighting, TrainingLoop, Train
                                                draw_flips, initial_model, load_training_data, mirrored, mirrored_rays,
                                                ray_weighting, seed_training)
 from racing.perception.common.weighting import STEER
-from racing.perception.plots import plot_loss_curves, plot_ray_errors, plot_sample
+from racing.perception.sonarnet.plots import plot_loss_curves, plot_ray_errors, plot_sample
 from racing.perception.sonarnet.model import ARCHITECTURE, SonarNet, SonarNetConfig
 
 
