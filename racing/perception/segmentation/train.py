@@ -1,10 +1,9 @@
 """``racing train-perception --task segmentation|joint``: fit SegNet to the collected masks.
 
-Read top to bottom: load the splits (optionally a seeded subset of train), build the loss,
-then epochs of AdamW with a cosine learning rate over shuffled minibatches mirrored left–right
-at random (frames and masks flip, rays reverse). After every epoch the dev split is scored
-(loss, mIoU, severe-error rate, ray error) and the best-on-dev weights by the training loss are
-written as ``perception.safetensors``. The best weights are then scored on test, and the
+The loop is the perception models' one (``racing.perception.common.training``); here are the
+segmenter's loss, on minibatches mirrored left–right at random (frames and masks flip, rays
+reverse), and its dev scores (loss, mIoU, severe-error rate, ray error). The best-on-dev weights
+by the training loss are written as ``perception.safetensors``, then scored on test, and the
 figures drawn.
 
 Losses: ``ce`` (cross-entropy per pixel); ``wasserstein`` (the closed-form expected ground
