@@ -18,7 +18,7 @@ import torch
 
 from racing.timing import pinned_to_one_core
 from racing.perception.evaluate import bench_segmenter
-from racing.perception.sonarnet.model import fused_for_inference
+from racing.perception.common.encoder import fused_for_inference
 from racing.perception.segmentation.model import SegNet, SegNetConfig
 
 WIDTHS = (  # (encoder channels, bottleneck channels): the shipped width first

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from racing.errors import RacingError
+
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 
 SONAR_AGENT = MODELS_DIR / "sonar-agent" / "agent.zip"
@@ -33,7 +35,7 @@ def ray_cnn(weighting: str = DEFAULT_RAY_CNN_WEIGHTING) -> Path:
     return MODELS_DIR / f"perception-{weighting}" / "perception.safetensors"
 
 
-class ModelFolderError(ValueError):
+class ModelFolderError(RacingError):
     """A model folder given for a checkpoint holds no such checkpoint; the message names it."""
 
 

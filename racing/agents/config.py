@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from racing.configuration import ConfigError, check_fields, from_dict, from_toml, positive, require, to_dict
+from racing.configuration import ConfigError, check_fields, from_dict, load_config, positive, require, to_dict
 from racing.envs.track_env import TrackEnvConfig
 from racing.sim.sensors import mirror_symmetric, ray_angles
 from racing.tracks.catalog import procedural_source
@@ -121,8 +121,9 @@ class AgentConfig:
             raise err.under(f"{source}: ") from None
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "AgentConfig":
-        return from_toml(cls, path, "agent")
+    def from_toml(cls, path: str | Path, overrides: dict | None = None) -> "AgentConfig":
+        """A recipe (keys at the top level or under ``[agent]``) with the command's ``overrides``."""
+        return load_config(cls, path, overrides, table="agent")
 
 
 # version 1's top-level fields that now live in the env table, by their new path

@@ -22,7 +22,7 @@ from torch import nn
 
 from racing.agents.checkpoint import METADATA_NAME, CheckpointError, read_policy_state
 from racing.agents.policy import SonarAgent
-from racing.configuration import from_toml
+from racing.configuration import load_config
 from racing.envs.track_env import TrackEnv, TrackEnvConfig
 
 ACTIVATIONS = {cls.__name__: cls for cls in (nn.Tanh, nn.ReLU, nn.LeakyReLU, nn.ELU, nn.GELU, nn.SiLU, nn.Sigmoid)}
@@ -46,7 +46,7 @@ def is_racing_checkpoint(path: str | Path) -> bool:
 def read_env_config(path: str | Path) -> TrackEnvConfig:
     """``--env-config``: a TOML of ``TrackEnvConfig`` keys, at the top or in an ``[env]`` table (as
     in an agent recipe)."""
-    return from_toml(TrackEnvConfig, path, "env")
+    return load_config(TrackEnvConfig, path, table="env")
 
 
 def _data(path: Path) -> dict:

@@ -13,24 +13,13 @@ from typing import Callable, NoReturn
 
 import typer
 
-from racing.agents.checkpoint import CheckpointError
-from racing.agents.sweep import SweepError
-from racing.agents.train import TrainingDiverged as AgentTrainingDiverged
-from racing.configuration import ConfigError
-from racing.coupling.drivers import DriverError, sonar_source
-from racing.distributed import RayError, check_installed
-from racing.evaluation.telemetry import TelemetryError
-from racing.perception.common.checkpoint import PerceptionCheckpointError
-from racing.perception.common.dataset import DatasetError
-from racing.perception.segmentation.wasserstein import GroundMatrixError
-from racing.perception.sonarnet.train import TrainingDiverged as PerceptionTrainingDiverged
-from racing.shipped import ModelFolderError, checkpoint_in
-from racing.tracks.errors import TrackError
+from racing.coupling.drivers import sonar_source
+from racing.distributed import check_installed
+from racing.errors import RacingError
+from racing.shipped import checkpoint_in
 from racing.tracks.geometry import SPLITS
 
-USER_ERRORS = (TrackError, CheckpointError, PerceptionCheckpointError, ConfigError, DatasetError, SweepError,
-               TelemetryError, GroundMatrixError, DriverError, ModelFolderError, RayError, AgentTrainingDiverged,
-               PerceptionTrainingDiverged)
+USER_ERRORS = (RacingError,)
 """Errors whose message is one line naming the input and the problem."""
 
 RAY_HELP = ("Run on Ray: auto (a new local instance, or the cluster in RAY_ADDRESS) or a cluster's address "

@@ -22,7 +22,8 @@ from racing.perception.common.collect import CollectConfig
 from racing.perception.common.collect import collect as run_collect
 from racing.perception.common.dataset import load_split
 from racing.perception.evaluate import evaluate_perception
-from racing.perception.plots import plot_confusion, plot_segmentation_sample, plot_weightings
+from racing.perception.plots import plot_confusion, plot_segmentation_sample
+from racing.perception.sonarnet.plots import plot_weightings
 from racing.perception.segmentation.model import CLASSES
 from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
 from racing.perception.segmentation.wasserstein import load_ground_matrix

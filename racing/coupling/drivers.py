@@ -30,13 +30,14 @@ from racing.coupling.oracle_driver import OracleDriver
 from racing.coupling.oracle_training import train_on_oracle_rays
 from racing.coupling.pixel_driver import PixelDriver, load_pixel_driver
 from racing.envs.track_env import TrackEnvConfig
+from racing.errors import RacingError
 from racing.evaluation.rollout import Driver
 from racing.perception.common.weighting import WEIGHTINGS
 from racing.shipped import (COUPLED_DIR, DEFAULT_RAY_CNN_WEIGHTING, PIXEL_PIPELINE_AGENT, RAY_CNN_AGENT, SEGMENTER,
                             SONAR_AGENT, checkpoint_in, ray_cnn)
 
 
-class DriverError(ValueError):
+class DriverError(RacingError):
     """Drivers or driver options that do not fit together; the message names the option."""
 
 

@@ -3,7 +3,8 @@ import pytest
 import torch
 from torch import nn
 
-from racing.perception.sonarnet.model import SonarNet, SonarNetConfig, count_parameters
+from racing.perception.common.encoder import count_parameters
+from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
 
 
 def test_shape_range_and_size():
@@ -39,7 +40,7 @@ def test_leaky_relu_everywhere():
 @pytest.mark.slow
 @pytest.mark.parametrize("architecture", ["sonarnet", "segnet"])
 def test_batch_norm_folds_into_the_convolutions_without_changing_the_outputs(architecture):
-    from racing.perception.sonarnet.model import fused_for_inference
+    from racing.perception.common.encoder import fused_for_inference
     from racing.perception.segmentation.model import SegNet
 
     torch.manual_seed(0)
@@ -60,3 +61,17 @@ def test_batch_norm_folds_into_the_convolutions_without_changing_the_outputs(arc
     if architecture == "segnet":
         before, after = before.logits, after.logits
     torch.testing.assert_close(after, before, rtol=1e-3, atol=1e-3)  # float rounding; a wrong fold is off by O(0.1)
+
+
+def test_the_common_core_imports_no_model_above_it():
+    """common/ reads every architecture's checkpoints, and imports the model's module only when it reads one."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import racing.perception.common.checkpoint, racing.perception.common.collect, "
+            "racing.perception.common.dataset, racing.perception.common.encoder, racing.perception.common.training, "
+            "racing.perception.common.weighting; "
+            "print(sorted(m for m in sys.modules if m.startswith('racing.perception.') "
+            "and not m.startswith('racing.perception.common')))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert run.stdout.strip() == "[]"

@@ -15,6 +15,8 @@ from racing.perception.segmentation.model import CLASSES, SegNet, SegNetConfig, 
 from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterTrainConfig, train_segmenter
 from racing.perception.segmentation.wasserstein import load_ground_matrix
 
+from tests.perception.conftest import REFERENCE, assert_trained_as_recorded
+
 pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -60,6 +62,23 @@ def test_the_shipped_ray_cnns_load_and_predict_as_before():
             load_segmenter(ROOT / "models" / f"perception-{weighting}" / "perception.safetensors")
 
 
+def test_the_shipped_segmenters_give_the_logits_recorded_before_the_shared_trunk():
+    """models/segmenter-*: bit for bit the logits of the commit before SonarNet and SegNet shared one trunk
+    (on one thread, as recorded)."""
+    frames = np.random.default_rng(REFERENCE["frames_seed"]).integers(0, 256, REFERENCE["frames_shape"], dtype=np.uint8)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for name in ("segmenter-ce", "segmenter-wasserstein", "segmenter-wasserstein-learned"):
+            model, _ = load_segmenter(ROOT / "models" / name / "perception.safetensors")
+            with torch.no_grad():
+                logits = model(torch.from_numpy(frames)).logits
+            assert logits[:, :, ::8, ::8].flatten().tolist() == REFERENCE[name]["logits_every_8th_px"], name
+            assert float(logits.double().sum()) == REFERENCE[name]["logits_sum"], name
+    finally:
+        torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def ce(tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("segmenter-ce")
@@ -77,7 +96,7 @@ def test_ce_training_writes_checkpoint_figures_and_reproducible_scores(ce, tiny_
     metadata = read_perception_metadata(result.checkpoint)
     assert metadata["architecture"] == "segnet" and metadata["loss"] == "ce" and metadata["classes"] == list(CLASSES)
     assert metadata["ground_matrix"] is None and metadata["dataset"]["train"] == 64
-    with pytest.raises(PerceptionCheckpointError, match="a segnet segmenter checkpoint, not a ray CNN"):
+    with pytest.raises(PerceptionCheckpointError, match="a segmenter \\(SegNet\\) checkpoint, not a ray CNN"):
         load_perception(result.checkpoint)
     evaluation = evaluate_perception(result.checkpoint, [tiny_dataset], "test")
     assert evaluation.report["miou"] == pytest.approx(result.test["miou"], abs=1e-12)
@@ -86,6 +105,7 @@ def test_ce_training_writes_checkpoint_figures_and_reproducible_scores(ce, tiny_
 
 
 def test_same_seed_same_weights(ce, tiny_dataset, tmp_path):
+    assert_trained_as_recorded(ce[0].checkpoint, load_segmenter, "train_segmenter_ce")
     again = train_segmenter(tiny_dataset, tmp_path, QUICK, **quiet)
     a, _ = load_segmenter(ce[0].checkpoint)
     b, _ = load_segmenter(again.checkpoint)
@@ -97,6 +117,7 @@ def test_wasserstein_fine_tunes_from_ce_and_ships_its_ground_matrix(ce, tiny_dat
     ground = load_ground_matrix(GROUND)
     config = replace(QUICK, loss="wasserstein", epochs=1, learning_rate=3e-4)
     result = train_segmenter(tiny_dataset, tmp_path, config, ground=ground, init=ce[0].checkpoint, **quiet)
+    assert_trained_as_recorded(result.checkpoint, load_segmenter, "train_segmenter_wasserstein")
     _, metadata = load_segmenter(result.checkpoint)
     assert metadata["loss"] == "wasserstein" and metadata["init"] == str(ce[0].checkpoint)
     assert np.array_equal(np.asarray(metadata["ground_matrix"]["matrix"]), ground.matrix)
@@ -108,6 +129,7 @@ def test_wasserstein_fine_tunes_from_ce_and_ships_its_ground_matrix(ce, tiny_dat
 
 def test_joint_training_predicts_rays_and_is_scored_on_them(tiny_dataset, tmp_path):
     result = train_segmenter(tiny_dataset, tmp_path, replace(QUICK, task="joint", epochs=1), **quiet)
+    assert_trained_as_recorded(result.checkpoint, load_segmenter, "train_segmenter_joint")
     assert result.test["ray_mae_m"] > 0 and len(result.test["per_ray_mae_m"]) == 19
     model, metadata = load_segmenter(result.checkpoint)
     assert model.config.n_rays == 19 and metadata["task"] == "joint" and len(metadata["ray_angles_deg"]) == 19
@@ -123,6 +145,7 @@ def test_learned_ground_matrix_alternates_actor_critic_and_feature_distances(ce,
     config = replace(QUICK, loss="wasserstein-learned", epochs=1, learned=learned)
     result = train_segmenter(tiny_dataset, tmp_path, config, init=ce[0].checkpoint,
                              reference_ground=load_ground_matrix(GROUND), **quiet)
+    assert_trained_as_recorded(result.checkpoint, load_segmenter, "train_segmenter_wasserstein_learned")
     rounds = json.loads((tmp_path / "ground_rounds.json").read_text())
     assert [r["kappa"] for r in rounds] == [10.0, 0.0]
     for r in rounds:
@@ -172,8 +195,8 @@ def test_evaluate_perception_cli_writes_exactly_the_documented_keys(ce, tiny_dat
     (["--task", "segmentation", "--loss", "wasserstein", "--ground-matrix", "{bad}"],
      "error: {bad}: matrix[1][1] (road->road) is 0.5; a correct prediction must cost 0"),
     (["--task", "segmentation", "--loss", "wasserstein"], "error: --loss wasserstein: give the ground matrix D"),
-    (["--task", "segmentation", "--loss", "hinge"], "loss must be one of ce, wasserstein, wasserstein-learned"),
-    (["--task", "pixels"], "task must be one of segmentation, joint"),
+    (["--task", "segmentation", "--loss", "hinge"], "loss: must be one of ce, wasserstein, wasserstein-learned"),
+    (["--task", "pixels"], "task: must be one of segmentation, joint"),
     (["--loss", "ce"], "error: --loss and --ground-matrix are for --task segmentation or joint"),
     (["--task", "segmentation", "--ground-matrix", "{good}"], "error: --ground-matrix: the ce loss has no ground"),
 ])

@@ -9,7 +9,11 @@ from racing.perception.common.checkpoint import (PerceptionCheckpointError, load
                                           save_perception)
 from racing.perception.common.dataset import load_split
 from racing.perception.sonarnet.model import SonarNet, SonarNetConfig
-from racing.perception.sonarnet.train import PerceptionTrainConfig, TrainingDiverged, predict, train_perception
+from racing.configuration import ConfigError
+from racing.errors import TrainingDiverged
+from racing.perception.sonarnet.train import PerceptionTrainConfig, predict, train_perception
+
+from tests.perception.conftest import assert_trained_as_recorded
 
 pytestmark = pytest.mark.slow  # see pyproject.toml: python -m pytest -m "not slow"
 
@@ -43,6 +47,7 @@ def test_training_writes_the_best_checkpoint_figures_and_metrics(trained, tiny_d
 
 def test_same_seed_same_weights(trained, tiny_dataset, tmp_path):
     result, _ = trained
+    assert_trained_as_recorded(result.checkpoint, load_perception, "train_sonarnet")
     config = PerceptionTrainConfig(weighting="gradient", epochs=2, batch_size=32, model=SMALL, torch_threads=1)
     again = train_perception(tiny_dataset, tmp_path, config, progress=False, log=lambda line: None)
     a, _ = load_perception(result.checkpoint)
@@ -86,7 +91,7 @@ def test_bad_checkpoints_are_named(tmp_path, trained):
     header["model"]["encoder_channels"] = [10**6, 16, 32, 64]
     save_file(state, str(huge), metadata={"racing": json.dumps(header)})
     with pytest.raises(PerceptionCheckpointError, match="huge.safetensors: unusable model config "
-                                                        r"\(encoder_channels must be whole numbers from 1 to 1024"):
+                                                        r"\(encoder_channels: must be whole numbers from 1 to 1024"):
         load_perception(huge)
 
 
@@ -98,9 +103,11 @@ def test_a_diverging_loss_stops_training_and_says_so(tiny_dataset, tmp_path, mon
         train_perception(tiny_dataset, tmp_path, config, progress=False, log=lambda line: None)
 
 
-def test_unknown_weighting_and_non_finite_rates_are_refused():
-    with pytest.raises(ValueError, match="weighting must be one of uniform, heuristic, gradient"):
+def test_unknown_weighting_and_non_finite_rates_are_refused_naming_the_key():
+    with pytest.raises(ConfigError, match="^weighting: must be one of uniform, heuristic, gradient"):
         PerceptionTrainConfig(weighting="cubic")
-    for rate in (float("inf"), float("nan"), 0.0):
-        with pytest.raises(ValueError, match="learning_rate must be a finite number > 0"):
+    for rate in (float("inf"), float("nan")):
+        with pytest.raises(ConfigError, match="^learning_rate: must be a finite number"):
             PerceptionTrainConfig(learning_rate=rate)
+    with pytest.raises(ConfigError, match="^learning_rate: must be positive"):
+        PerceptionTrainConfig(learning_rate=0.0)
