@@ -393,7 +393,8 @@ def _bench_training(config: Path, steps: int) -> None:
         r = bench_training(agent_config, steps)
     except (ConfigError, TrackError) as err:
         _fail(str(err))
-    typer.echo(f"{r.steps:,} steps in {r.seconds:.1f} s: {r.steps_per_s:.0f} steps/s, {r.resets:,} resets")
+    typer.echo(f"{r.steps:,} steps in {r.seconds:.1f} s: {r.steps_per_s:.0f} steps/s, {r.resets:,} resets, "
+               f"peak RSS {r.peak_rss_mb:,.0f} MB")
     typer.echo("  ".join(f"{k} {r.breakdown_s[k]:.1f} s ({r.breakdown_s[k] / r.seconds:.0%})" for k in PARTS))
 
 

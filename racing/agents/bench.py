@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from racing.agents.config import AgentConfig
 from racing.agents.train import build_model, check_train_tracks, make_train_vec_env
-from racing.bench import Timed
+from racing.bench import Timed, peak_rss_mb
 
 PARTS = ("setup", "reset", "step", "policy", "update", "rest")
 
@@ -31,6 +31,7 @@ class TrainBenchResult:
     seconds: float  # setup included
     steps_per_s: float  # steps / seconds
     breakdown_s: dict[str, float]  # PARTS → seconds in all
+    peak_rss_mb: float  # of this process, the run included
 
 
 class _Counted(Timed):
@@ -68,4 +69,4 @@ def bench_training(config: AgentConfig, steps: int) -> TrainBenchResult:
     vec_env.close()
     totals["rest"] = seconds - sum(totals[k] for k in PARTS if k != "rest")
     done = int(model.num_timesteps)
-    return TrainBenchResult(done, counts["reset"], seconds, done / seconds, totals)
+    return TrainBenchResult(done, counts["reset"], seconds, done / seconds, totals, peak_rss_mb())

@@ -9,6 +9,7 @@ uniform start rarely meets at speed). Evaluation uses the defaults: at rest near
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -70,13 +71,14 @@ class Start:
 
 
 class StartSampler:
-    """Draws starts per :class:`StartConfig` from the env's random generator; caches each track's
-    braking zones by the track's source key."""
+    """Draws starts per :class:`StartConfig` from the env's random generator; caches the braking
+    zones of the ``kept_tracks`` most recently started tracks by their source key."""
 
-    def __init__(self, config: StartConfig, tyre_grip: float) -> None:
+    def __init__(self, config: StartConfig, tyre_grip: float, kept_tracks: int) -> None:
         self.config = config
         self.tyre_grip = tyre_grip
-        self._braking_zones: dict[str, np.ndarray] = {}
+        self.kept_tracks = kept_tracks
+        self._braking_zones: OrderedDict[str, np.ndarray] = OrderedDict()
 
     def sample(self, key: str, track: Track, rng: np.random.Generator, options: dict[str, Any]) -> Start:
         unknown = set(options) - set(OPTIONS)
@@ -102,7 +104,9 @@ class StartSampler:
 
     def braking_zone(self, key: str, track: Track) -> np.ndarray:
         """Indices of the centre-line points within ``braking_zone_m`` before a tight turn."""
-        if key not in self._braking_zones:
+        if key in self._braking_zones:
+            self._braking_zones.move_to_end(key)
+        else:
             c = self.config
             tight = np.abs(track.curvature) > 1.0 / c.tight_turn_radius_m
             spacing_m = track.length_m / track.n_points
@@ -110,6 +114,8 @@ class StartSampler:
             for k in range(1, int(c.braking_zone_m / spacing_m) + 1):
                 zone |= np.roll(tight, -k)  # a tight point k steps ahead
             self._braking_zones[key] = np.flatnonzero(zone & ~tight)
+            if len(self._braking_zones) > self.kept_tracks:
+                self._braking_zones.popitem(last=False)
         return self._braking_zones[key]
 
     def _draw_speed(self, track: Track, index: int, rng: np.random.Generator, braking_start: bool) -> float:

@@ -64,6 +64,7 @@ class TrackEnvConfig:
     max_backward_m: float = 10.0  # driving this far back from the best point ends the episode
     off_track_terminates: bool = True  # False: drive on until a barrier is hit
     max_laps: int | None = None  # truncate once this many laps are complete
+    kept_worlds: int = 64  # sonar-only worlds one env holds for a quick switch back (about 1 MB each)
     start: StartConfig = field(default_factory=StartConfig)
     car: CarParams = field(default_factory=CarParams)
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -78,6 +79,7 @@ class TrackEnvConfig:
         require(abs(substeps - round(substeps)) <= 1e-9 and round(substeps) >= 1, "physics_hz",
                 f"must be a multiple of control_hz ({self.control_hz}), not {self.physics_hz}")
         require(self.max_laps is None or self.max_laps >= 1, "max_laps", f"must be at least 1, not {self.max_laps}")
+        require(self.kept_worlds >= 1, "kept_worlds", f"must be at least 1, not {self.kept_worlds}")
         try:
             resolve_ray_angles(self.ray_angles)
         except ValueError as err:
@@ -194,7 +196,7 @@ class TrackEnv(gym.Env):
         self._dt = 1.0 / c.control_hz
         self.ray_angles_deg = resolve_ray_angles(c.ray_angles)
         self._tracks = self._track_sources(track)
-        self._starts = StartSampler(c.start, c.car.tyre_grip)
+        self._starts = StartSampler(c.start, c.car.tyre_grip, c.kept_worlds)
         self._client: BulletClient | None = None
         self._world: TrackWorld | None = None
         self._world_key: str | None = None
@@ -251,7 +253,8 @@ class TrackEnv(gym.Env):
         if self._client is None:
             self._client = direct_client()
             self._worlds = TrackWorlds(self._client, self.config.world,
-                                       visuals=self._uses_camera or self.render_mode is not None)
+                                       visuals=self._uses_camera or self.render_mode is not None,
+                                       max_kept=self.config.kept_worlds)
         self._world = self._worlds.activate(key, track, keep=key in self._tracks)  # not a fresh seed's
         self._world_key = key
         self.track = track

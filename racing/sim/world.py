@@ -413,18 +413,27 @@ class TrackWorlds:
     A sonar-only world is built on its track's first use in the env and kept, parked
     (:meth:`TrackWorld.park`) while other tracks are driven: switching back to it costs a tenth
     of a millisecond, where building it costs about 10 ms (its edge-wall mesh, from the OBJ file;
-    the layout is read from the disk cache) and resetSimulation 1 ms more. Each kept world holds
-    about 0.45 MB; past ``max_kept`` the least recently driven is removed. A world with visual
-    meshes (for a camera or a renderer: hundreds of bodies) is rebuilt on each switch, as before.
+    the layout is read from the disk cache) and resetSimulation 1 ms more. pybullet frees a
+    collision shape only at resetSimulation, not when its body is removed, so a client holds every
+    world built in it: once ``max_kept`` have been built, the client is reset, the kept worlds go,
+    and each is built again when it is next driven. Memory is so bounded by ``max_kept`` worlds
+    (about 1 MB each), whatever the size of the pool. A world with visual meshes (for a camera or a
+    renderer: hundreds of bodies) is rebuilt on each switch, as before.
     """
 
-    def __init__(self, client: BulletClient, config: WorldConfig, visuals: bool, max_kept: int = 512) -> None:
+    def __init__(self, client: BulletClient, config: WorldConfig, visuals: bool, max_kept: int) -> None:
         self.client = client
         self.config = config
         self.visuals = visuals
         self.max_kept = max_kept
         self.active: TrackWorld | None = None
         self._kept: OrderedDict[str, TrackWorld] = OrderedDict()
+        self._built = 0  # sonar-only worlds built since the client's last reset
+        self._no_file_cache()
+
+    def _no_file_cache(self) -> None:
+        # each track's meshes are files of their own: pybullet's cache of the files it read would only grow
+        self.client.setPhysicsEngineParameter(enableFileCaching=0)
 
     def activate(self, key: str, track: Track, keep: bool = True) -> TrackWorld:
         """The world of ``track`` (``key`` names it, as the env's track source), ready for the
@@ -434,24 +443,32 @@ class TrackWorlds:
             if self.active is not None:
                 self.active.remove()
                 self.client.resetSimulation()
+                self._no_file_cache()
             self.active = TrackWorld(track, self.client, self.config, visuals=True)
             return self.active
         world = self._kept.pop(key, None)
+        if world is not None and world.track is not track:  # the source's track changed (a track file edited)
+            if world is self.active:
+                self.active = None
+            world.remove()
+            world = None
+        if world is None and self._built >= self.max_kept:
+            self.client.resetSimulation()  # frees every world's shapes: none is left in the client
+            self._no_file_cache()
+            self._kept.clear()
+            self.active = None
+            self._built = 0
         if self.active is not None and self.active is not world:
             if self.active in self._kept.values():
                 self.active.park()
             else:
                 self.active.remove()
-        if world is not None and world.track is not track:  # the source's track changed (a track file edited)
-            world.remove()
-            world = None
         if world is None:
             world = TrackWorld(track, self.client, self.config, visuals=False)
+            self._built += 1
         elif world is not self.active:
             world.unpark()
         if keep:
             self._kept[key] = world
-            if len(self._kept) > self.max_kept:
-                self._kept.popitem(last=False)[1].remove()
         self.active = world
         return world

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from racing.envs.scripted import centre_line_action
-from racing.envs.track_env import TrackEnv
+from racing.envs.track_env import TrackEnv, TrackEnvConfig
 from racing.sim.client import direct_client
 from racing.sim.sensors import UNIFORM_RAY_ANGLES_DEG, Sonar, TrackLocator
 from racing.sim.world import TrackWorld, TrackWorlds, WorldConfig
@@ -36,7 +36,7 @@ def test_a_kept_world_reads_what_a_fresh_world_reads_and_a_parked_one_is_not_see
     both = [TrackWorld(t, client, WorldConfig(), visuals=False) for t in tracks]
     assert readings(both[0], tracks[0]) != fresh[0]  # unparked, the other track's walls stop rays
     client.disconnect()
-    worlds = TrackWorlds(direct_client(), WorldConfig(), visuals=False)
+    worlds = TrackWorlds(direct_client(), WorldConfig(), visuals=False, max_kept=32)
     seen = {}
     for k in (0, 1, 0, 1, 1, 0):
         world = worlds.activate(SOURCES[k], tracks[k])
@@ -44,10 +44,13 @@ def test_a_kept_world_reads_what_a_fresh_world_reads_and_a_parked_one_is_not_see
         assert readings(world, tracks[k]) == fresh[k]
 
 
-def test_worlds_past_the_limit_are_removed_least_recent_first(tracks):
-    worlds = TrackWorlds(direct_client(), WorldConfig(), visuals=False, max_kept=1)
+def test_past_the_limit_the_client_is_reset_so_it_holds_no_more_than_max_kept_worlds(tracks):
+    client = direct_client()
+    worlds = TrackWorlds(client, WorldConfig(), visuals=False, max_kept=1)
     first = worlds.activate(SOURCES[0], tracks[0])
+    bodies = client.getNumBodies()
     worlds.activate(SOURCES[1], tracks[1])
+    assert client.getNumBodies() == bodies  # the first world went with the reset, not parked beside
     again = worlds.activate(SOURCES[0], tracks[0])
     assert again is not first  # rebuilt
     assert readings(again, tracks[0]) == readings(TrackWorld(tracks[0], direct_client(), WorldConfig(),
@@ -56,7 +59,7 @@ def test_worlds_past_the_limit_are_removed_least_recent_first(tracks):
 
 def test_a_world_not_kept_is_removed_once_another_is_driven(tracks):
     client = direct_client()
-    worlds = TrackWorlds(client, WorldConfig(), visuals=False)
+    worlds = TrackWorlds(client, WorldConfig(), visuals=False, max_kept=32)
     worlds.activate("procedural:123", tracks[0], keep=False)  # a fresh seed's track, driven once
     world = worlds.activate(SOURCES[1], tracks[1])
     assert client.getNumBodies() == 1 and readings(world, tracks[1]) == readings(
@@ -88,8 +91,9 @@ def drive(env, seed, actions=None):
     return env.unwrapped.track.source, record, driven
 
 
-def test_an_env_switching_tracks_drives_each_as_a_fresh_env_does():
-    env = TrackEnv(track=list(SOURCES))
+@pytest.mark.parametrize("kept_worlds", [1, TrackEnvConfig().kept_worlds])
+def test_an_env_switching_tracks_drives_each_as_a_fresh_env_does(kept_worlds):
+    env = TrackEnv(track=list(SOURCES), config=TrackEnvConfig(kept_worlds=kept_worlds))
     fresh = {source: TrackEnv(track=source) for source in SOURCES}
     driven = []
     for seed in range(40):
