@@ -6,7 +6,9 @@ evaluation callback: scoring on the eval tracks is evaluation, not training. Fou
 timed by wrapping the methods that do them: track resets and env steps (``TrackEnv.reset`` and
 ``.step`` of every training env), the policy's forward pass in the rollouts, and the PPO update
 (``train``). What is left (vec-env and wrapper overhead, the rollout buffer, advantages, reward
-normalisation) is "rest". Building the envs and the pool is "setup", counted in the total.
+normalisation) is "rest". Building the envs and the pool is "setup", counted in the total. With
+``env_processes`` > 1 the envs step in other processes too, so "step" is the time this process
+waits for a vector step (the resets at episode ends in it), and "reset" the first reset alone.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import time
 from dataclasses import dataclass, replace
 
 import torch
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from racing.agents.config import AgentConfig
 from racing.agents.train import build_model, check_train_tracks, make_train_vec_env
@@ -46,6 +48,19 @@ class _Counted(Timed):
         return super().__call__(*args, **kwargs)
 
 
+class _CountedDones(Timed):
+    """A timed vector ``step_wait`` that counts the episode ends, each a reset."""
+
+    def __init__(self, method, totals: dict, key: str, counts: dict) -> None:
+        super().__init__(method, totals, key)
+        self.counts = counts
+
+    def __call__(self, *args, **kwargs):
+        result = super().__call__(*args, **kwargs)
+        self.counts["reset"] += int(result[2].sum())
+        return result
+
+
 def bench_training(config: AgentConfig, steps: int) -> TrainBenchResult:
     """Train ``config`` from step 0 for ``steps`` steps (rounded up to whole rollouts, as PPO does)."""
     config = replace(config, total_steps=steps)
@@ -57,11 +72,15 @@ def bench_training(config: AgentConfig, steps: int) -> TrainBenchResult:
     vec_env = make_train_vec_env(config)
     model = build_model(config, vec_env)
     totals["setup"] = time.perf_counter() - start
-    envs = (vec_env.venv if isinstance(vec_env, VecNormalize) else vec_env).envs
-    for env in envs:
-        base = env.unwrapped
-        base.reset = _Counted(base.reset, totals, "reset", counts)
-        base.step = Timed(base.step, totals, "step")
+    envs = vec_env.venv if isinstance(vec_env, VecNormalize) else vec_env
+    if isinstance(envs, DummyVecEnv):
+        for env in envs.envs:
+            base = env.unwrapped
+            base.reset = _Counted(base.reset, totals, "reset", counts)
+            base.step = Timed(base.step, totals, "step")
+    else:
+        envs.reset = _Counted(envs.reset, totals, "reset", counts)
+        envs.step_wait = _CountedDones(envs.step_wait, totals, "step", counts)
     model.policy.forward = Timed(model.policy.forward, totals, "policy")  # the rollouts' forward; updates use evaluate_actions
     model.train = Timed(model.train, totals, "update")
     model.learn(total_timesteps=steps, progress_bar=False)

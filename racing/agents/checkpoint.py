@@ -38,8 +38,8 @@ def parameters_finite(model) -> bool:
     return all(bool(torch.isfinite(p).all()) for p in model.policy.parameters())
 
 
-def describe(model, config, env, extra: dict | None = None) -> dict:
-    """The ``racing.json`` of ``model``, trained with ``config`` (an AgentConfig) on ``env``."""
+def describe(model, config, extra: dict | None = None) -> dict:
+    """The ``racing.json`` of ``model``, trained with ``config`` (an AgentConfig) on envs of ``config.env``."""
     obs_space, action_space = model.observation_space, model.action_space
     return {
         "format": FORMAT,
@@ -52,8 +52,8 @@ def describe(model, config, env, extra: dict | None = None) -> dict:
         "env": {
             "id": "racing/Track-v0",
             "observation": "sonar",
-            "config": dataclasses.asdict(env.config),
-            "ray_angles_deg": [float(a) for a in env.ray_angles_deg],
+            "config": dataclasses.asdict(config.env),
+            "ray_angles_deg": [float(a) for a in ray_angles(config.env.ray_angles)],
         },
         "observation_space": {"shape": list(obs_space.shape), "low": obs_space.low.tolist(),
                               "high": obs_space.high.tolist()},

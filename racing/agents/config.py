@@ -35,7 +35,8 @@ class AgentConfig:
     # them in turn), or "mixed" for "flowing+technical"
     procedural_style: str = "flowing"
     procedural_share: float = 0.5  # share of the envs that draw from the pool when ``procedural``
-    n_envs: int = 8  # envs stepped in this one process (DummyVecEnv)
+    n_envs: int = 8
+    env_processes: int = 1  # processes the envs step in, side by side (GroupedVecEnv); 1: DummyVecEnv
     n_steps: int = 256
     batch_size: int = 512
     n_epochs: int = 10
@@ -63,7 +64,7 @@ class AgentConfig:
     eval_max_laps: int = 2
     checkpoint_every_steps: int = 100_000
     keep_eval_checkpoints: bool = False  # also keep each evaluated policy as evaluated/step-N.zip (for later selection)
-    torch_threads: int = 1  # the small MLP updates fastest on one thread; envs step in this process anyway
+    torch_threads: int = 1  # the small MLP updates fastest on one thread
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -71,7 +72,9 @@ class AgentConfig:
                                                             f"not {self.algorithm!r}")
         positive(self, "total_steps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_every_steps",
                  "eval_episodes", "eval_max_laps", "checkpoint_every_steps", "episode_steps", "procedural_tracks",
-                 "torch_threads", "learning_rate", "max_grad_norm", "clip_range", "sde_sample_freq")
+                 "torch_threads", "env_processes", "learning_rate", "max_grad_norm", "clip_range", "sde_sample_freq")
+        require(self.env_processes <= self.n_envs, "env_processes",
+                f"must be at most n_envs ({self.n_envs}), not {self.env_processes}")
         require(self.seed >= 0, "seed", f"must be at least 0, not {self.seed}")
         require(self.learning_rate_final is None or self.learning_rate_final > 0, "learning_rate_final",
                 f"must be positive or absent, not {self.learning_rate_final}")

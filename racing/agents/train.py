@@ -1,6 +1,7 @@
 """Train a sonar agent with stable-baselines3: the loop is the library's, the bookkeeping is ours.
 
-Envs step in this one process (``DummyVecEnv``): on 2 cores that beat subprocesses. Training logs
+Envs step in this process (``DummyVecEnv``), or with ``env_processes`` in groups side by side
+(:class:`~racing.envs.vector.GroupedVecEnv`, the same numbers bit for bit). Training logs
 to TensorBoard and CSV under ``out_dir/logs``, drives the config's ``eval_tracks`` every
 ``eval_every_steps`` and keeps ``best.zip`` (highest mean distance there, ties to the faster), and
 writes ``last.zip`` every ``checkpoint_every_steps`` and at the end (with ``keep_eval_checkpoints``,
@@ -30,7 +31,7 @@ from racing.agents.checkpoint import (CheckpointError, describe, parameters_fini
                                       read_metadata, restore_weights, save_checkpoint)
 from racing.agents.config import AgentConfig, ConfigError
 from racing.agents.policy import SonarAgent, policy_class, policy_kwargs
-from racing.envs.track_env import TrackEnv
+from racing.envs.vector import GroupedVecEnv
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.tracks.catalog import resolve_source
 
@@ -81,9 +82,10 @@ def sonar_train_env(tracks: list[str], config: AgentConfig):
 
 
 def make_train_vec_env(config: AgentConfig, make_env: TrainEnvFactory = sonar_train_env):
-    """The training envs; with ``normalize_reward`` the rewards (never the observations) are scaled."""
-    vec_env = DummyVecEnv([lambda tracks=tracks: Monitor(make_env(tracks, config))
-                           for tracks in track_sources_per_env(config)])
+    """The training envs, stepped in ``env_processes`` processes; with ``normalize_reward`` the
+    rewards (never the observations) are scaled."""
+    env_fns = [lambda tracks=tracks: Monitor(make_env(tracks, config)) for tracks in track_sources_per_env(config)]
+    vec_env = DummyVecEnv(env_fns) if config.env_processes == 1 else GroupedVecEnv(env_fns, config.env_processes)
     vec_env.seed(config.seed)
     if config.normalize_reward:
         vec_env = VecNormalize(vec_env, norm_obs=False, norm_reward=True, gamma=config.gamma)
@@ -113,12 +115,10 @@ def build_model(config: AgentConfig, vec_env):
 class CheckpointEvalCallback(BaseCallback):
     """NaN guard, periodic checkpoints, and evaluation on the eval tracks keeping the best checkpoint."""
 
-    def __init__(self, config: AgentConfig, out_dir: Path, env_for_metadata: TrackEnv,
-                 best_eval_mean_m: float | None, best_eval_time_s: float | None, started: float) -> None:
+    def __init__(self, config: AgentConfig, out_dir: Path, best_eval_mean_m: float | None, best_eval_time_s: float | None, started: float) -> None:
         super().__init__()
         self.config = config
         self.out_dir = out_dir
-        self.env_for_metadata = env_for_metadata
         self.best = (best_eval_mean_m, -(best_eval_time_s or 0.0)) if best_eval_mean_m is not None else None
         self.started = started
         self.next_eval = None
@@ -154,7 +154,7 @@ class CheckpointEvalCallback(BaseCallback):
             extra["reward_normalization"] = {"mean": float(rms.mean), "var": float(rms.var), "count": float(rms.count)}
         if eval_result is not None:
             extra[EVAL_KEY] = eval_result
-        return describe(self.model, self.config, self.env_for_metadata, extra)
+        return describe(self.model, self.config, extra)
 
     def save(self, name: str, eval_result: dict | None = None) -> Path:
         return save_checkpoint(self.model, self.out_dir / name, self.metadata(eval_result))
@@ -266,8 +266,7 @@ def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | N
     else:
         model = build_model(config, vec_env)
     model.set_logger(training_logger(out_dir / "logs", resumed=resume is not None))
-    env_for_metadata = (vec_env.venv if isinstance(vec_env, VecNormalize) else vec_env).envs[0].unwrapped
-    monitor = CheckpointEvalCallback(config, out_dir, env_for_metadata, best_mean, best_time, started)
+    monitor = CheckpointEvalCallback(config, out_dir, best_mean, best_time, started)
     model.learn(total_timesteps=config.total_steps - model.num_timesteps, callback=monitor, progress_bar=progress,
                 reset_num_timesteps=resume is None)
     last = monitor.save("last.zip")

@@ -2,6 +2,7 @@ import csv
 import json
 import shutil
 import zipfile
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -152,7 +153,7 @@ def untrained_checkpoint(config: AgentConfig, path) -> SonarAgent:
     with it holds for any weights, so nothing is trained."""
     vec_env = make_train_vec_env(config)
     model = build_model(config, vec_env)
-    save_checkpoint(model, path, describe(model, config, vec_env.venv.envs[0].unwrapped))
+    save_checkpoint(model, path, describe(model, config))
     vec_env.close()
     return SonarAgent.load(path)
 
@@ -197,3 +198,15 @@ def test_mirror_symmetric_agent_steers_the_mirror_image_the_other_way(tmp_path, 
     np.testing.assert_allclose(image[:, 1], actions[:, 1], atol=1e-6)
     assert np.abs(actions[:, 0]).max() > 1e-4  # the steering is not trivially zero
     assert agent.action_jacobian(observations).shape == (32, 2, n_features)
+
+
+def test_envs_stepped_in_two_processes_train_the_same_weights_bit_for_bit(tmp_path):
+    config = replace(SMOKE, total_steps=1024, n_envs=3, n_steps=128, batch_size=128, eval_every_steps=10**6,
+                     checkpoint_every_steps=10**6, keep_eval_checkpoints=False, env=replace(SMOKE.env, kept_worlds=1))
+    weights = []
+    for processes in (1, 2):
+        result = train_agent(replace(config, env_processes=processes), tmp_path / str(processes), progress=False)
+        weights.append(read_policy_state(result.last_path))
+    assert weights[0].keys() == weights[1].keys()
+    for name in weights[0]:
+        assert torch.equal(weights[0][name], weights[1][name]), name
