@@ -21,6 +21,12 @@
         anew; with today's TrackWorld: the cost of a first visit), all in this one run; then a
         sonar read with all N worlds in the client against one alone.
 
+    python benchmarks/track_pool.py memory [--tracks N,..] [--kept K,..]
+        the resident memory of one sonar env after 2N resets on a pool of N generated tracks
+        (the training styles in turn, from the disk cache, which a first pass fills: 2N random
+        draws meet 86% of the pool), holding at most K worlds (TrackEnvConfig.kept_worlds), each
+        case in a fresh process; with the median and mean time of those resets.
+
 Timings on a shared machine are noisy: compare medians and ratios taken in one run.
 """
 
@@ -199,6 +205,48 @@ def switch(n_tracks: int, resets: int) -> None:
           f" alone {1e6 * statistics.median(times[1]):.1f} us; readings identical: {readings[0] == readings[1]}")
 
 
+def memory_case(n_tracks: int, kept: int) -> None:
+    from racing.envs.track_env import TrackEnv, TrackEnvConfig
+    from racing.tracks.catalog import procedural_source
+
+    styles = ("technical", "circuit", "tightening", "hairpin")
+    sources = [procedural_source(styles[k % len(styles)], k) for k in range(n_tracks)]
+    env = TrackEnv(track=sources, config=TrackEnvConfig(kept_worlds=kept))
+    env.reset(seed=0)
+    before = _rss_mb()
+    seen, times = set(), []
+    for seed in range(1, 2 * n_tracks + 1):
+        start = time.perf_counter()
+        env.reset(seed=seed)
+        times.append(time.perf_counter() - start)
+        seen.add(env._world_key)
+    print(json.dumps({"tracks": n_tracks, "kept_worlds": kept, "rss_before_mb": round(before),
+                      "rss_after_mb": round(_rss_mb()), "resets": len(times), "met": len(seen),
+                      "reset_median_ms": round(1e3 * statistics.median(times), 2),
+                      "reset_mean_ms": round(1e3 * statistics.mean(times), 2)}))
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as handle:
+        return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def memory(pools: list[int], kept: list[int]) -> None:
+    def case(n: int, k: int) -> dict:
+        command = [sys.executable, __file__, "memory-case", str(n), str(k)]
+        return json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout.splitlines()[-1])
+
+    for n in pools:
+        case(n, max(kept))  # fills the disk cache: every pool's tracks generated once
+    print(f"{'tracks':>7} {'kept':>5} {'RSS before':>11} {'after':>7} {'resets':>7} {'met':>5} {'reset median':>13} "
+          f"{'mean':>9}")
+    for n in pools:
+        for k in kept:
+            r = case(n, k)
+            print(f"{n:>7} {k:>5} {r['rss_before_mb']:>8} MB {r['rss_after_mb']:>4} MB {r['resets']:>7} {r['met']:>5} "
+                  f"{r['reset_median_ms']:>10.2f} ms {r['reset_mean_ms']:>6.2f} ms")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -216,8 +264,18 @@ def main() -> None:
     sw = commands.add_parser("switch")
     sw.add_argument("--tracks", type=int, default=8)
     sw.add_argument("--resets", type=int, default=200)
+    mem = commands.add_parser("memory")
+    mem.add_argument("--tracks", default="300,3000")
+    mem.add_argument("--kept", default="64,512")
+    case = commands.add_parser("memory-case")
+    case.add_argument("n_tracks", type=int)
+    case.add_argument("kept", type=int)
     args = parser.parse_args()
-    if args.command == "generate":
+    if args.command == "memory":
+        memory([int(n) for n in args.tracks.split(",")], [int(k) for k in args.kept.split(",")])
+    elif args.command == "memory-case":
+        memory_case(args.n_tracks, args.kept)
+    elif args.command == "generate":
         with tempfile.TemporaryDirectory() as cache:
             os.environ["RACING_CACHE_DIR"] = cache
             generate(args.styles.split(","), args.seeds, args.against)

@@ -429,10 +429,11 @@ class TrackWorlds:
         self.active: TrackWorld | None = None
         self._kept: OrderedDict[str, TrackWorld] = OrderedDict()
         self._built = 0  # sonar-only worlds built since the client's last reset
-        self._no_file_cache()
+        if not visuals:
+            self._no_file_cache()
 
     def _no_file_cache(self) -> None:
-        # each track's meshes are files of their own: pybullet's cache of the files it read would only grow
+        # each track's edge walls are a file of their own, read once per build: a cache of them would only grow
         self.client.setPhysicsEngineParameter(enableFileCaching=0)
 
     def activate(self, key: str, track: Track, keep: bool = True) -> TrackWorld:
@@ -443,7 +444,6 @@ class TrackWorlds:
             if self.active is not None:
                 self.active.remove()
                 self.client.resetSimulation()
-                self._no_file_cache()
             self.active = TrackWorld(track, self.client, self.config, visuals=True)
             return self.active
         world = self._kept.pop(key, None)

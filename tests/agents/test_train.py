@@ -200,13 +200,13 @@ def test_mirror_symmetric_agent_steers_the_mirror_image_the_other_way(tmp_path, 
     assert agent.action_jacobian(observations).shape == (32, 2, n_features)
 
 
-def test_envs_stepped_in_two_processes_train_the_same_weights_bit_for_bit(tmp_path):
+def test_envs_in_two_processes_holding_one_world_each_train_the_same_weights_bit_for_bit(tmp_path):
     config = replace(SMOKE, total_steps=1024, n_envs=3, n_steps=128, batch_size=128, eval_every_steps=10**6,
-                     checkpoint_every_steps=10**6, keep_eval_checkpoints=False, env=replace(SMOKE.env, kept_worlds=1))
+                     checkpoint_every_steps=10**6, keep_eval_checkpoints=False)
     weights = []
-    for processes in (1, 2):
-        result = train_agent(replace(config, env_processes=processes), tmp_path / str(processes), progress=False)
-        weights.append(read_policy_state(result.last_path))
+    for processes, kept_worlds in ((1, config.env.kept_worlds), (2, 1)):
+        run = replace(config, env_processes=processes, env=replace(config.env, kept_worlds=kept_worlds))
+        weights.append(read_policy_state(train_agent(run, tmp_path / str(processes), progress=False).last_path))
     assert weights[0].keys() == weights[1].keys()
     for name in weights[0]:
         assert torch.equal(weights[0][name], weights[1][name]), name
