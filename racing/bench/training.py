@@ -21,6 +21,7 @@ def report_training(config_path: Path, steps: int, log: Callable[[str], None] = 
     log(f"recipe {config_path}: {config.n_envs} envs, seed {config.seed}, {steps:,} steps from step 0, "
         "no eval callback")
     r = bench_training(config, steps)
-    log(f"{r.steps:,} steps in {r.seconds:.1f} s: {r.steps_per_s:.0f} steps/s, {r.resets:,} resets")
+    log(f"{r.steps:,} steps in {r.seconds:.1f} s: {r.steps_per_s:.0f} steps/s, {r.resets:,} resets, "
+        f"peak RSS {r.peak_rss_mb:,.0f} MB")
     log("  ".join(f"{k} {r.breakdown_s[k]:.1f} s ({r.breakdown_s[k] / r.seconds:.0%})" for k in PARTS))
     return r
