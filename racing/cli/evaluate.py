@@ -110,16 +110,21 @@ def telemetry(
     weighting: str = typer.Option(None, "--weighting", help=WEIGHTING_HELP),
     env_config: Path = typer.Option(None, "--env-config", help=ENV_CONFIG_HELP),
     tracks: str = typer.Option(None, "--tracks", help="Tracks as for evaluate: names, files, split:NAME, all."),
-    seed_value: int = typer.Option(0, "--seed", help="The seed of evaluate's episode 0.", callback=seed),
-    max_laps: int = typer.Option(1, "--max-laps", min=1, help="Episode cap in laps."),
+    seed_value: int = typer.Option(0, "--seed", help="evaluate's --seed.", callback=seed),
+    episode: int = typer.Option(0, "--episode", min=0, help="Which of evaluate's episodes (its seed is --seed + "
+                                "EPISODE)."),
+    max_laps: int = typer.Option(3, "--max-laps", min=1, help="Episode cap in laps, as evaluate's."),
     max_seconds: float = typer.Option(1200.0, "--max-seconds", min=1.0, help="Episode cap in simulated seconds.",
                                       callback=finite),
+    drive_on: bool = typer.Option(False, "--drive-on", help="As evaluate's: leaving the road does not end the "
+                                  "episode, a barrier does."),
     out: Path = typer.Option(None, "--out", help="Directory for <track>/<driver>.npz and the figures.",
                              callback=dir_out),
 ) -> None:
-    """Drive evaluate's episode 0 on each track and keep every step: OUT/<track>/<driver>.npz (schema in
-    racing/evaluation/telemetry.py), map.png (the line by speed, where and why it ended), speed.png, and
-    <driver>_end.png for a pixel driver that left the road. `racing telemetry compare A B` overlays two."""
+    """Drive one of evaluate's episodes on each track, with its caps, and keep every step:
+    OUT/<track>/<driver>.npz (schema in racing/evaluation/telemetry.py), map.png (the line by speed,
+    where and why it ended), speed.png, and <driver>_end.png for a pixel driver that left the road.
+    `racing telemetry compare A B` overlays two."""
     if ctx.invoked_subcommand is not None:
         return
     if tracks is None or out is None:
@@ -131,8 +136,9 @@ def telemetry(
         drivers = {label: factory() for label, factory in factories.items()}
     torch.set_num_threads(1)  # one episode at a time: a batch-1 CNN call runs slower on more threads
     with interrupt_note(lambda: f"the files written under {out} are complete"):
-        record_tracks(drivers, sources, seed_value, EpisodeCap(max_laps=max_laps, max_sim_time_s=max_seconds), out,
-                      log=typer.echo)
+        record_tracks(drivers, sources, seed_value,
+                      EpisodeCap(max_laps=max_laps, max_sim_time_s=max_seconds, drive_on=drive_on), out,
+                      log=typer.echo, episode=episode)
 
 
 @telemetry_app.command("compare")

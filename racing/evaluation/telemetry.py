@@ -1,11 +1,11 @@
 """Telemetry: every step of one evaluation episode, to see where and why a driver left the road.
 
-:func:`record` drives episode 0 of ``racing evaluate`` (the same env, start and cap, through
+:func:`record` drives an episode of ``racing evaluate`` (the same env, start and cap, through
 :func:`racing.evaluation.rollout.run_episode`) with a recording wrapper on the outside, so it
 keeps exactly what the driver was handed and what it did. :func:`save` writes it as
 ``DIR/<track>/<driver>.npz`` (numpy, no pickled objects), :func:`load` reads and checks it back.
 
-Schema, format 1. Row 0 is the state after the reset, row ``k`` the state after step ``k``
+Schema, format 2 (format 1, without ``episode``, reads as episode 0). Row 0 is the state after the reset, row ``k`` the state after step ``k``
 (``steps + 1`` rows); the last row is where the episode ended.
 
 Per row:
@@ -25,8 +25,8 @@ Per row:
   (a pixel driver's are the CNN's predictions); NaN for a driver without a sonar observation
 - ``rays_true_m``: (rows, rays) float32, the true rays at the same instant
 
-Per episode: ``format`` (1), ``driver`` (its label), ``track`` (name), ``track_source`` (as
-given), ``split``, ``seed``, ``end`` (off_track, crashed, stuck, backwards, lap_limit or
+Per episode: ``format`` (2), ``driver`` (its label), ``track`` (name), ``track_source`` (as
+given), ``split``, ``seed`` (evaluate's), ``episode`` (evaluate's index), ``end`` (off_track, crashed, stuck, backwards, lap_limit or
 time_limit), ``control_hz``, ``max_laps``, ``max_sim_time_s``, ``action_names``,
 ``ray_angles_deg`` (left positive), ``max_range_m``, ``car_length_m``, ``car_width_m``,
 ``track_length_m``, and the track to draw it on: ``track_centre_m``, ``track_left_m``,
@@ -57,7 +57,7 @@ from racing.errors import RacingError
 from racing.evaluation.reference import reference_lap
 from racing.evaluation.rollout import Driver, EpisodeCap, EpisodeResult, episode_seed, make_eval_env, run_episode
 
-FORMAT = 1
+FORMAT = 2
 END_WINDOW_S = 2.0
 """The stretch before the end whose frames are kept: a pixel driver's last mistakes, not a whole lap of video."""
 
@@ -95,6 +95,7 @@ class Telemetry:
     track_source: str
     split: str
     seed: int
+    episode: int
     end: str
     control_hz: float
     max_laps: int
@@ -127,7 +128,7 @@ class Telemetry:
 ROW_FIELDS = ("t_s", "x_m", "y_m", "yaw_rad", "distance_m", "lap_s_m", "laps", "speed_mps", "vx_mps", "vy_mps",
               "lateral_m", "track_pos", "heading_error_rad", "action", "rays_driver_m", "rays_true_m")
 TEXT_FIELDS = ("driver", "track", "track_source", "split", "end")
-INT_FIELDS = ("format", "seed", "max_laps")
+INT_FIELDS = ("format", "seed", "episode", "max_laps")
 SCALAR_FIELDS = INT_FIELDS + ("control_hz", "max_sim_time_s", "max_range_m", "car_length_m", "car_width_m",
                               "track_length_m")
 OPTIONAL_FIELDS = ("end_frames", "end_rows")
@@ -195,8 +196,9 @@ def _lap_position(track, x: float, y: float) -> float:
     return float(track.s_m[i] - offset[i] @ track.tangent[i])
 
 
-def record(driver: Driver, label: str, track: str, seed: int, cap: EpisodeCap) -> tuple[Telemetry, EpisodeResult]:
-    """Drive episode 0 of ``evaluate(..., seed=seed, cap=cap)`` on ``track`` and keep every step.
+def record(driver: Driver, label: str, track: str, seed: int, cap: EpisodeCap,
+           episode: int = 0) -> tuple[Telemetry, EpisodeResult]:
+    """Drive episode ``episode`` of ``evaluate(..., seed=seed, cap=cap)`` on ``track`` and keep every step.
 
     The episode is the one evaluate's table reports (the same env, episode seed and cap), so
     the :class:`EpisodeResult` returned is that row's.
@@ -206,7 +208,7 @@ def record(driver: Driver, label: str, track: str, seed: int, cap: EpisodeCap) -
     config = base.config
     recorder = _Recorder(env, int(round(END_WINDOW_S * config.control_hz)) + 1)
     try:
-        result = run_episode(driver, recorder, 0, episode_seed(seed, 0))
+        result = run_episode(driver, recorder, episode, episode_seed(seed, episode))
     finally:
         recorder.close()
     columns = np.array(recorder.rows, dtype=np.float64).T
@@ -224,7 +226,7 @@ def record(driver: Driver, label: str, track: str, seed: int, cap: EpisodeCap) -
         speed_mps=columns[6], vx_mps=columns[7], vy_mps=columns[8], lateral_m=columns[9], track_pos=columns[10],
         heading_error_rad=columns[11], action=action, rays_driver_m=recorder.rays_m(recorder.rays_driver),
         rays_true_m=recorder.rays_m(recorder.rays_true), format=FORMAT, driver=label, track=loaded.name,
-        track_source=str(track), split=loaded.split, seed=seed, end=result.end, control_hz=config.control_hz,
+        track_source=str(track), split=loaded.split, seed=seed, episode=episode, end=result.end, control_hz=config.control_hz,
         max_laps=cap.max_laps, max_sim_time_s=cap.max_sim_time_s,
         action_names=np.array(["steer", "accel"] if config.action == "steer_accel" else ["steer", "throttle", "brake"]),
         ray_angles_deg=np.array(base.ray_angles_deg, dtype=np.float64), max_range_m=config.max_range_m,
@@ -260,6 +262,8 @@ def load(path: str | Path) -> Telemetry:
         raise TelemetryError(path, f"not a readable .npz archive ({err})") from None
     except (OSError, EOFError, zipfile.BadZipFile) as err:
         raise TelemetryError(path, f"not a readable .npz archive ({err})") from None
+    if arrays.get("format") is not None and arrays["format"].shape == () and int(arrays["format"]) == 1:
+        arrays = {**arrays, "format": np.asarray(FORMAT), "episode": np.asarray(0)}  # format 1 recorded episode 0
     missing = [name for name in FIELDS if name not in arrays and name not in OPTIONAL_FIELDS]
     if missing:
         raise TelemetryError(path, f"not a telemetry file: no {', '.join(missing)}")

@@ -16,15 +16,16 @@ from racing.evaluation.telemetry_plots import plot_compare, plot_end, plot_map, 
 
 
 def record_tracks(drivers: dict[str, Driver], tracks: list[str], seed: int, cap: EpisodeCap, out: str | Path,
-                  log: Callable[[str], None] = print) -> None:
-    """Record every driver on every track: ``out/<track>/<driver>.npz``, the track's ``map.png``
-    and ``speed.png`` (all its drivers), and ``<driver>_end.png`` where a driver that sees the
-    camera ended the episode itself (the frames and rays of its last seconds)."""
+                  log: Callable[[str], None] = print, episode: int = 0) -> None:
+    """Record every driver on every track in evaluate's episode ``episode``: ``out/<track>/<driver>.npz``
+    (``out/<track>/episode-K/`` for an episode K past 0), the track's ``map.png`` and ``speed.png``
+    (all its drivers), and ``<driver>_end.png`` where a driver that sees the camera ended the
+    episode itself (the frames and rays of its last seconds)."""
     for track in tracks:
         recorded = []
         for label, driver in drivers.items():
-            telemetry, result = record(driver, label, track, seed, cap)
-            folder = Path(out) / slug(telemetry.track)
+            telemetry, result = record(driver, label, track, seed, cap, episode)
+            folder = Path(out) / slug(telemetry.track) / (f"episode-{episode}" if episode else "")
             path = folder / f"{slug(label)}.npz"
             save(telemetry, path)
             recorded.append(telemetry)

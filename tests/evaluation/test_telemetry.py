@@ -111,13 +111,27 @@ def test_the_end_marker_is_at_the_last_pose_where_the_car_left_the_road(circle_t
     assert _markers(speed_ax, "X") == [(telemetry.lap_s_m[0] + telemetry.distance_m[-1], telemetry.speed_mps[-1] * 3.6)]
 
 
-def test_telemetry_records_the_episode_evaluate_reports():
+@pytest.mark.parametrize("drive_on", [False, True])
+def test_telemetry_records_any_episode_evaluate_reports(drive_on):
     driver = CentreLineDriver(target_speed_mps=25.0)
-    cap = EpisodeCap(max_laps=1, max_sim_time_s=6.0)
-    table, = evaluate(lambda: driver, ["meadow"], episodes=1, seed=17, cap=cap, workers=1, progress=False)
-    telemetry, result = record(driver, "centre", "meadow", 17, cap)
-    assert result == table
-    assert telemetry.t_s[-1] == pytest.approx(table.sim_time_s) and telemetry.rows == table.steps + 1
+    cap = EpisodeCap(max_laps=1, max_sim_time_s=6.0, drive_on=drive_on)
+    table = evaluate(lambda: driver, ["meadow"], episodes=2, seed=17, cap=cap, workers=1, progress=False)
+    for episode in (0, 1):
+        telemetry, result = record(driver, "centre", "meadow", 17, cap, episode)
+        assert result == table[episode] and telemetry.episode == episode and telemetry.seed == 17
+        assert telemetry.t_s[-1] == pytest.approx(table[episode].sim_time_s)
+        assert telemetry.rows == table[episode].steps + 1
+    assert table[0] != table[1]  # the two episodes start apart
+
+
+def test_a_format_1_file_reads_as_episode_0(tmp_path):
+    telemetry, _ = record(CentreLineDriver(target_speed_mps=25.0), "centre", "meadow", 3,
+                          EpisodeCap(max_laps=1, max_sim_time_s=2.0))
+    save(telemetry, tmp_path / "new.npz")
+    with np.load(tmp_path / "new.npz") as data:
+        old = {name: data[name] for name in data.files if name != "episode"}
+    np.savez(tmp_path / "old.npz", **{**old, "format": np.asarray(1)})
+    assert load(tmp_path / "old.npz").episode == 0
 
 
 def test_a_pixel_driver_keeps_the_cnns_rays_and_its_last_frames(tmp_path):
