@@ -1,7 +1,10 @@
 """The Oracle as a driver: frames → segmenter → drivability map → rays measured on it → the sonar agent.
 
 ``oracle`` is a pixel driver: its rays come from a segmenter checkpoint's class probabilities
-(:class:`~racing.perception.oracle.rays.OracleRays`). ``oracle-truth`` is a diagnostic, not a
+(:class:`~racing.perception.oracle.rays.OracleRays`). While driving, the segmenter, the reduce
+and the smoothing run as one ONNX Runtime graph on one core
+(:mod:`racing.perception.segmentation.runtime`, :mod:`racing.perception.oracle.runtime`), and
+the rays are a table lookup on its map. ``oracle-truth`` is a diagnostic, not a
 pixel driver: the same path fed the env's true segmentation (``info["segmentation"]``) as a
 perfect segmenter's one-hot, the upper bound of what rays measured on a map can give.
 """
@@ -12,14 +15,14 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
 from gymnasium import spaces
 
 from racing.agents.policy import SonarAgent
 from racing.envs.wrappers import FrameStack
 from racing.perception.common.checkpoint import SHIPPED_DIR, PerceptionCheckpointError, load_perception
-from racing.perception.sonarnet.model import fused_for_inference
-from racing.perception.oracle.rays import OracleConfig, OracleRays, score_maps, truth_maps
+from racing.perception.oracle.rays import OracleConfig, OracleRays, truth_maps
+from racing.perception.oracle.runtime import with_drivability
+from racing.perception.segmentation.runtime import GraphRuntime, segnet_graph
 
 SHIPPED_SEGMENTER = SHIPPED_DIR / "segmenter-ce" / "perception.safetensors"  # the segmentation issue's CE SegNet
 # oracle-truth's: the true one-hot has no noise for smoothing to remove, and smoothing would only
@@ -38,12 +41,14 @@ class OracleSonar(gym.Wrapper):
     Wraps a ``racing/Track-v0`` env with ``observation="both"`` (frames stacked here for the
     segmenter). The speeds stay the car's own measurements, and the memory grid is carried by
     them and the yaw rate, read from the car as a gyro would (the one reading taken beyond the
-    observation). ``segmenter=None`` reads the true segmentation instead of segmenting.
+    observation). ``drivability``: frames (N, 3, H, W) uint8 to drivability maps (N, H, W), the
+    segmenter with the Oracle's reduce and smoothing as one graph (a :class:`GraphRuntime`);
+    ``None`` reads the true segmentation instead of segmenting.
     ``info["true_sonar"]`` keeps the true vector, ``info["frames"]`` the stacked frames seen
     (as the ray CNN's wrapper does, so telemetry keeps a pixel driver's last frames).
     """
 
-    def __init__(self, env: gym.Env, segmenter, config: OracleConfig, head=None, n_frames: int = 3) -> None:
+    def __init__(self, env: gym.Env, drivability, config: OracleConfig, head=None, n_frames: int = 3) -> None:
         if not (isinstance(env.observation_space, spaces.Dict) and {"sonar", "camera"} <= set(env.observation_space.spaces)):
             raise ValueError("OracleSonar needs an env with observation='both'")
         if env.observation_space["camera"].shape[0] != n_frames:
@@ -51,7 +56,7 @@ class OracleSonar(gym.Wrapper):
         super().__init__(env)
         base = env.unwrapped
         c = base.config
-        self.segmenter = segmenter.eval() if segmenter is not None else None
+        self.drivability = drivability
         self.config = config
         self.oracle = OracleRays(c.camera, base.ray_angles_deg, c.max_range_m, config, head)
         self.n_rays = len(base.ray_angles_deg)
@@ -59,13 +64,11 @@ class OracleSonar(gym.Wrapper):
         self.dt_s = 1.0 / c.control_hz
         self.observation_space = env.observation_space["sonar"]
 
-    def score_map(self, observation: dict, info: dict) -> torch.Tensor:
+    def score_map(self, observation: dict, info: dict) -> np.ndarray:
         """This frame's drivability map (1, H, W)."""
-        if self.segmenter is None:
-            return truth_maps(info["segmentation"][None], self.config)
-        with torch.no_grad():
-            logits = self.segmenter(torch.from_numpy(observation["camera"][None])).logits
-        return score_maps(torch.softmax(logits, 1), self.config)
+        if self.drivability is None:
+            return truth_maps(info["segmentation"][None], self.config).numpy()
+        return self.drivability(observation["camera"][None])
 
     def _perceive(self, observation: dict, info: dict):
         sonar = observation["sonar"].copy()
@@ -93,7 +96,8 @@ class OracleDriver:
 
     def __init__(self, agent: SonarAgent, segmenter=None, config: OracleConfig = OracleConfig(), head=None) -> None:
         self.agent = agent
-        self.segmenter = segmenter
+        self.drivability = None if segmenter is None else GraphRuntime(with_drivability(segnet_graph(segmenter),
+                                                                                        config))
         self.config = config
         self.head = head
         self.env_config = agent.env_config
@@ -111,7 +115,7 @@ class OracleDriver:
             raise PerceptionCheckpointError(f"{SHIPPED_SEGMENTER}: no segmenter has shipped yet; give one with "
                                             "--segmenter, or drive oracle-truth (the true segmentation, a diagnostic)")
         agent = SonarAgent.load(agent_path)
-        segmenter = fused_for_inference(load_segmenter(segmenter_path)[0]) if segmenter_path is not None else None
+        segmenter = load_segmenter(segmenter_path)[0] if segmenter_path is not None else None
         head = None
         if config.out_of_view == "head":
             if head_path is None:
@@ -123,7 +127,7 @@ class OracleDriver:
         return cls(agent, segmenter, config, head)
 
     def wrap_env(self, env):
-        return OracleSonar(env, self.segmenter, self.config, self.head)
+        return OracleSonar(env, self.drivability, self.config, self.head)
 
     def reset(self) -> None:
         self.agent.reset()

@@ -24,7 +24,7 @@ from racing.perception.oracle.rays import OracleConfig
 def oracle_train_env(tracks: list[str], config: AgentConfig, oracle: OracleConfig = OracleConfig()):
     """A training env whose sonar rays are measured by the Oracle on the true segmentation."""
     env = racing.make_env(track=tracks, observation="both", config=config.env, max_episode_steps=config.episode_steps)
-    return OracleSonar(env, segmenter=None, config=oracle)
+    return OracleSonar(env, drivability=None, config=oracle)
 
 
 def train_on_oracle_rays(config: AgentConfig, out_dir: str | Path, resume: str | Path | None = None,

@@ -41,6 +41,7 @@ from racing.perception.oracle.scores import DRIVABLE_CUT
 from racing.sim.sensors import CameraConfig, ground_rows
 
 MIN_RANGE_M = 0.05  # the first sample along each ray
+SUBPIXELS = 32  # cv2.remap's fixed-point lookups resolve 1/32 of a pixel (INTER_TAB_SIZE)
 
 
 def camera_basis(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -184,6 +185,40 @@ def drivable(score_maps, cut: float) -> np.ndarray:
     return (maps >= cut).astype(np.float32)
 
 
+def bilinear_taps(row: np.ndarray, col: np.ndarray, inside: np.ndarray, shape: tuple[int, int],
+                  kernel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Flat pixel indices and weights (…, T) that read a (H, W) raster bilinearly at continuous
+    (row, col) points: ``(raster.ravel()[taps] * weights).sum(-1)``, 0 where not ``inside``.
+
+    With a (k, k) ``kernel`` (odd k), the taps read the raster smoothed first, as
+    :func:`~racing.perception.oracle.scores.smooth` smooths it with replicated borders: a smoothed
+    pixel is a fixed weighted sum of its neighbours, so a bilinear read of the smoothed raster
+    is one of (k + 1)² pixels (T = (k + 1)²; 4 without a kernel).
+    """
+    h, w = shape
+    r0 = np.floor(np.where(inside, row, 0.0)).astype(np.int64)
+    c0 = np.floor(np.where(inside, col, 0.0)).astype(np.int64)
+    fr = np.where(inside, row - r0, 0.0)
+    fc = np.where(inside, col - c0, 0.0)
+    corners = np.stack([(1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc], -1).reshape(*row.shape, 2, 2)
+    if kernel is None:
+        half, spread = 0, corners
+    else:
+        kernel = np.flip(np.asarray(kernel, dtype=np.float64), (0, 1))  # smooth is a convolution
+        k = kernel.shape[0]
+        half = k // 2
+        spread = np.zeros((*row.shape, k + 1, k + 1))
+        for a in (0, 1):
+            for b in (0, 1):
+                spread[..., a:a + k, b:b + k] += corners[..., a, b, None, None] * kernel
+    offsets = np.arange(spread.shape[-1]) - half
+    rows = np.clip(r0[..., None, None] + offsets[:, None], 0, h - 1)
+    cols = np.clip(c0[..., None, None] + offsets[None, :], 0, w - 1)
+    taps = (rows * w + cols).reshape(*row.shape, -1)
+    weights = np.where(inside[..., None], spread.reshape(*row.shape, -1), 0.0)
+    return taps, weights.astype(np.float32)
+
+
 @dataclass(frozen=True)
 class RayCastConfig:
     cut: float = DRIVABLE_CUT  # a pixel scoring at least this is drivable
@@ -200,11 +235,16 @@ class RayCaster:
     """Sonar rays on a camera's drivability maps, by inverse perspective mapping (see the module).
 
     Samples in view are those whose four surrounding pixels are all ground rows, within the
-    camera's ``view_distance_m`` (the renderer hides what is further) and ``far_m``.
+    camera's ``view_distance_m`` (the renderer hides what is further) and ``far_m``. The camera
+    is fixed on the car, so every sample reads the same pixels in every frame: they are
+    precomputed as a table (:func:`bilinear_taps`), and a cast is a gather of a few thousand
+    pixels, not a pass over the map. ``kernel``: the smoothing that :meth:`soft_cast` folds into
+    its table, so it reads unsmoothed maps (the hard :meth:`cast` reads maps already smoothed,
+    as it cuts them before sampling).
     """
 
     def __init__(self, camera: CameraConfig, angles_deg, max_range_m: float = 200.0,
-                 config: RayCastConfig = RayCastConfig()) -> None:
+                 config: RayCastConfig = RayCastConfig(), kernel=None) -> None:
         self.camera = camera
         self.angles_deg = tuple(float(a) for a in angles_deg)
         self.max_range_m = float(max_range_m)
@@ -238,22 +278,52 @@ class RayCaster:
         self.distance_m = np.stack([pad(d, d[-1]) for d, _, _ in per_ray]).astype(np.float32)  # (R, S)
         row = np.stack([pad(r, np.nan) for _, r, _ in per_ray])
         col = np.stack([pad(c, np.nan) for _, _, c in per_ray])
-        self.points = lookup(row, col, shape, allowed)
+        self.known = lookup(row, col, shape, allowed).inside  # (R, S): the samples in view
+        # positions rounded to 1/32 pixel, as cv2's fixed-point maps round them, so the rays are
+        # those the cv2 lookup gave, which the shipped pipeline's evaluations were driven with
+        row, col = np.round(row * SUBPIXELS) / SUBPIXELS, np.round(col * SUBPIXELS) / SUBPIXELS
+        self.taps, self.weights = bilinear_taps(row, col, self.known, shape)  # (R, S, 4)
+        self.kernel = None if kernel is None else np.asarray(kernel, dtype=np.float64)
+        self.soft_taps, self.soft_weights = (self.taps, self.weights) if kernel is None else \
+            bilinear_taps(row, col, self.known, shape, self.kernel)
         # a ray still drivable at its last sample in view is clear if it left the view past the
         # last ground row (an edge further out is beyond what the image resolves), open if it
         # left by a side
         self.reach_m = np.asarray(reach, dtype=np.float32)
-        self.in_view = self.points.inside.any(-1)  # rays with any sample in view
+        self.in_view = self.known.any(-1)  # rays with any sample in view
+
+    def _check(self, maps) -> None:
+        if maps.ndim != 3 or tuple(maps.shape[1:]) != (self.camera.height_px, self.camera.width_px):
+            raise ValueError(f"score maps must be (N, {self.camera.height_px}, {self.camera.width_px}), "
+                             f"not {tuple(maps.shape)}")
 
     def cast(self, score_maps) -> Cast:
-        """Rays on a batch of maps (N, H, W)."""
+        """Rays on a batch of maps (N, H, W), each cut into drivable or not, then sampled."""
         maps = drivable(score_maps, self.config.cut)
-        if maps.ndim != 3 or maps.shape[1:] != (self.camera.height_px, self.camera.width_px):
-            raise ValueError(f"score maps must be (N, {self.camera.height_px}, {self.camera.width_px}), "
-                             f"not {maps.shape}")
-        scores = np.stack([sample(m, self.points) for m in maps]) if len(maps) else np.zeros((0, *self.distance_m.shape))
-        known = np.broadcast_to(self.points.inside, scores.shape)
-        return first_crossing(scores, known, self.distance_m, self.reach_m)
+        self._check(maps)
+        scores = (maps.reshape(len(maps), maps[0].size if len(maps) else 0)[:, self.taps] * self.weights).sum(-1)
+        return first_crossing(scores, np.broadcast_to(self.known, scores.shape), self.distance_m, self.reach_m)
+
+    def soft_cast(self, score_maps: torch.Tensor) -> torch.Tensor:
+        """Expected free distance (N, R) in metres of each ray on unsmoothed maps (N, H, W) in
+        [0, 1], differentiable in them: the maps are read as the chance that each sample is
+        drivable, p_k (smoothed by the table's ``kernel``), and a ray's range is
+        ``d_0 + Σ_k Δd_k · Π_{j≤k} p_j``, the expected depth of volume rendering, from its
+        first sample in view on (the road below the image's bottom row is taken as free, as
+        :meth:`cast` takes it). A ray that leaves the view through the far limit adds the
+        chance it got there free times the rest of the sonar's range, where the hard cast
+        reads clear. On a sharp 0/1 map this is the hard cast to within a sample step. Rays
+        out of view read their first sample's distance: what they read comes from elsewhere.
+        """
+        self._check(score_maps)
+        taps = torch.from_numpy(self.soft_taps)
+        p = (score_maps.flatten(1)[:, taps] * torch.from_numpy(self.soft_weights).to(score_maps.dtype)).sum(-1)
+        p = torch.where(torch.from_numpy(self.known), p, torch.ones((), dtype=p.dtype))
+        d = torch.from_numpy(self.distance_m).to(p.dtype)
+        step = torch.diff(d, dim=-1, prepend=d[:, :1])  # Δd_k = d_k - d_(k-1); 0 for the first and the padding
+        free = torch.cumprod(p, -1)
+        beyond = torch.from_numpy(np.where(np.isfinite(self.reach_m), self.max_range_m - self.distance_m[:, -1], 0.0))
+        return d[:, 0] + (step * free).sum(-1) + free[..., -1] * beyond.to(p.dtype)
 
 
 @dataclass(frozen=True)

@@ -130,31 +130,35 @@ class OracleRays:
             self.memory.reset()
         self._last_motion = None
 
-    def rays(self, score_map: torch.Tensor, motion: tuple[float, float, float], dt_s: float,
+    def rays(self, score_map, motion: tuple[float, float, float], dt_s: float,
              frames: np.ndarray | None = None) -> np.ndarray:
-        """Normalised rays (R,) of one frame's map (1, H, W); ``motion`` is the car's (vx, vy,
-        yaw rate) now, in m/s and rad/s, ``dt_s`` the time since the last frame; ``frames`` the
-        stacked frames, for the head."""
+        """Normalised rays (R,) of one frame's map (1, H, W), torch or numpy; ``motion`` is the
+        car's (vx, vy, yaw rate) now, in m/s and rad/s, ``dt_s`` the time since the last frame;
+        ``frames`` the stacked frames, for the head."""
         cast = self.caster.cast(score_map)
         readings = np.where(cast.clear, self.max_range_m, cast.range_m)[0]
         open_ = cast.open[0]
         if open_.any() or self.memory is not None:
-            readings = np.where(open_, self._out_of_view(cast, score_map, motion, dt_s, frames), readings)
+            readings = np.where(open_, self._out_of_view(cast, score_map, motion, dt_s, frames, open_), readings)
         self._last_motion = motion
         return np.clip(readings / self.max_range_m, 0.0, 1.0).astype(np.float32)
 
-    def _out_of_view(self, cast: Cast, score_map, motion, dt_s: float, frames) -> np.ndarray:
+    def _out_of_view(self, cast: Cast, score_map, motion, dt_s: float, frames, open_: np.ndarray) -> np.ndarray:
+        """Readings for the ``open_`` rays (the others are not read)."""
         source = self.config.out_of_view
         if source == "head":
             with torch.no_grad():
                 return self.head(torch.from_numpy(np.asarray(frames)[None]))[0].numpy() * self.max_range_m
-        guess = parallel_edges(cast, self.angles_deg, self.max_range_m)[0]
         if source == "parallel":
-            return guess
+            return parallel_edges(cast, self.angles_deg, self.max_range_m)[0]
         if self._last_motion is not None:  # the motion over the step: the mean of its ends
             vx, vy, r = (0.5 * (a + b) for a, b in zip(self._last_motion, motion))
             self.memory.carry(vx, vy, r, dt_s)
         self.memory.observe(score_map[0])
         remembered = self.memory.cast()
+        unknown = remembered.open[0]
+        if not (unknown & open_).any():
+            return remembered.range_m[0]
         # an edge the grid knows; else the grid's lower bound or the guess, whichever is further
-        return np.where(remembered.open[0], np.maximum(remembered.range_m[0], guess), remembered.range_m[0])
+        guess = parallel_edges(cast, self.angles_deg, self.max_range_m)[0]
+        return np.where(unknown, np.maximum(remembered.range_m[0], guess), remembered.range_m[0])
