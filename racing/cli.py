@@ -1052,7 +1052,9 @@ def _echo_pipeline(label: str, track: str, p) -> None:
     ms = p.per_step_ms
     typer.echo(f"{label} on {track}: {p.steps_per_s:.0f} env steps/s ({p.real_time_factor:.1f}x real time), "
                f"{p.steps} steps, {p.resets} resets; per step ms: camera {ms['camera']:.2f}, "
-               f"perception {ms['cnn']:.2f}, agent {ms['agent']:.2f}, rest {ms['rest']:.2f}")
+               f"perception {ms['perception']:.2f}"
+               + (f" (segmenter {ms['segmenter']:.2f}, oracle {ms['oracle']:.2f})" if "oracle" in ms else "")
+               + f", agent {ms['agent']:.2f}, rest {ms['rest']:.2f}")
 
 
 def _bench_segmenter_model(path: Path | None):
@@ -1277,7 +1279,7 @@ def _bench_pixels_json(path: Path, agent: Path, perception: Path, segmenter: Pat
 
     import torch
 
-    from racing.coupling.bench import MODULES, bench_pipeline, module_bench, module_setup
+    from racing.coupling.bench import MODULES, MODULES_ARE, PER_STEP_MS, bench_pipeline, module_bench, module_setup
     from racing.coupling.oracle_driver import OracleDriver
     from racing.atomic import atomic_write_text
 
@@ -1285,7 +1287,7 @@ def _bench_pixels_json(path: Path, agent: Path, perception: Path, segmenter: Pat
     modules, absent = {}, "no segmenter checkpoint has shipped (models/segmenter-ce); give one with --segmenter"
     typer.echo(f"{'module':>10} {'ms/frame b1':>12} {'ms/frame b64':>13} {'peak RSS MB':>12} {'base MB':>8}")
     for name in MODULES:
-        if name == "segmenter" and segmenter is None:
+        if name in ("segmenter_eager", "segmenter", "drivability") and segmenter is None:
             modules[name] = {"absent": absent}
             typer.echo(f"{name:>10} {'-':>12} {'-':>13} {'-':>12} {'-':>8}  ({absent})")
             continue
@@ -1308,12 +1310,11 @@ def _bench_pixels_json(path: Path, agent: Path, perception: Path, segmenter: Pat
               "agent": str(agent), "sonarnet": str(perception), "segmenter": str(segmenter) if segmenter else None,
               "peak_mb_is": "the peak resident memory of a fresh process that ran only that module (base_mb: "
                             "that process, imports done, before building it)",
-              "modules": modules, "pipeline_steps_per_s": rates,
+              "modules": modules, "modules_are": MODULES_ARE, "pipeline_steps_per_s": rates,
               "pipelines_are": {"pixels": "the ray CNN (sonarnet) and its agent", "oracle": "the segmenter and the "
                                 "Oracle with the shipped pixel pipeline's agent (the shipped pixel pipeline)",
                                 "oracle_truth": "the Oracle on the true segmentation (no segmenter)"},
-              "pipeline_per_step_ms_is": "camera render, cnn (the perception step: the CNN, or the segmenter and "
-                                         "the Oracle), agent, rest (physics, sonar, wrappers)",
+              "pipeline_per_step_ms_is": PER_STEP_MS,
               "pipeline_per_step_ms": {"pixels": pixels.per_step_ms, "oracle_truth": truth.per_step_ms,
                                        **({"oracle": oracle.per_step_ms} if oracle is not None else {})}}
     atomic_write_text(path, json_module.dumps(report, indent=1) + "\n")

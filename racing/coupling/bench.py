@@ -29,19 +29,32 @@ class PipelineResult:
     resets: int
     steps_per_s: float
     real_time_factor: float
-    per_step_ms: dict[str, float]  # camera, cnn (the perception step: the CNN, or segmenter and Oracle), agent, rest
+    per_step_ms: dict[str, float]  # see PER_STEP_MS
+
+
+PER_STEP_MS = {"camera": "the camera's render", "perception": "the perception wrapper's step: the ray CNN, or "
+               "the segmenter and the Oracle", "segmenter": "of perception, the Oracle drivers' map: the segmenter "
+               "graph with the reduce and smoothing (the true segmentation's lookup for oracle-truth)",
+               "oracle": "of perception, the Oracle's rays on that map: the table cast and the memory",
+               "agent": "the agent's action", "rest": "physics, sonar, frame stacking and wrappers"}
 
 
 def bench_pipeline(driver, track: str, steps: int, seed: int = 0) -> PipelineResult:
     """Drive ``steps`` env steps from pixels (600-step episodes), timing the camera, the perception
-    wrapper's step (the CNN, or the segmenter and the Oracle) and the agent."""
+    wrapper's step (the CNN, or the segmenter and the Oracle, each also on its own) and the agent
+    (:data:`PER_STEP_MS`)."""
     wrapped = driver.wrap_env(TrackEnv(track, observation="both", config=driver.env_config))
     env = TimeLimit(wrapped, 600)
     base = env.unwrapped
-    totals = {"camera": 0.0, "cnn": 0.0, "agent": 0.0}
+    totals = {"camera": 0.0, "perception": 0.0, "agent": 0.0}
     observation, info = env.reset(seed=seed)
     base._camera.capture = Timed(base._camera.capture, totals, "camera")
-    wrapped._perceive = Timed(wrapped._perceive, totals, "cnn")
+    wrapped._perceive = Timed(wrapped._perceive, totals, "perception")
+    parts = {}
+    if hasattr(wrapped, "oracle"):  # an Oracle driver: its map and its rays, inside the perception step
+        parts = {"segmenter": 0.0, "oracle": 0.0}
+        wrapped.score_map = Timed(wrapped.score_map, parts, "segmenter")
+        wrapped.oracle.rays = Timed(wrapped.oracle.rays, parts, "oracle")
     act = Timed(driver.act, totals, "agent")
     resets = 1
     start = time.perf_counter()
@@ -54,11 +67,21 @@ def bench_pipeline(driver, track: str, steps: int, seed: int = 0) -> PipelineRes
     env.close()
     per_step = {k: v / steps * 1e3 for k, v in totals.items()}
     per_step["rest"] = total / steps * 1e3 - sum(per_step.values())
+    per_step.update({k: v / steps * 1e3 for k, v in parts.items()})
     rate = steps / total
     return PipelineResult(steps, resets, rate, rate / driver.env_config.control_hz, per_step)
 
 
-MODULES = ("camera", "segmenter", "reduce", "smoothing", "rays", "memory", "sonarnet", "agent")
+MODULES = ("camera", "segmenter_eager", "segmenter", "drivability", "reduce", "smoothing", "rays", "soft_rays",
+           "memory", "sonarnet", "agent")
+MODULES_ARE = {"segmenter_eager": "the segmenter's probabilities in eager torch (batch norms folded), as it "
+               "drove before the fused graph", "segmenter": "the segmenter's probabilities as one ONNX Runtime graph",
+               "drivability": "frames to the Oracle's smoothed drivability map in one ONNX Runtime graph (the "
+               "segmenter, reduce and smoothing: what the shipped driver runs)",
+               "reduce": "the torch reduce, the differentiable reference", "smoothing": "the torch smoothing, likewise",
+               "rays": "the hard cast: the precomputed pixel table's gather and the first crossing",
+               "soft_rays": "the soft (differentiable) cast in torch, smoothing folded into its table",
+               "memory": "the bird's-eye memory: carry, observe and cast"}
 BATCHES = (1, 64)
 
 
@@ -78,11 +101,18 @@ def _module_runner(name: str, setup: dict):
                  for k in range(0, len(xy), 4)]  # along the lap, so the visible chunks change as they do driving
         turn = iter(range(10**9))
         return lambda b: [camera.capture(*poses[next(turn) % len(poses)]) for _ in range(b)]
-    if name == "segmenter":
+    if name in ("segmenter_eager", "segmenter", "drivability"):
+        from racing.perception.oracle.runtime import with_drivability
         from racing.perception.segmentation.model import load_segmenter
+        from racing.perception.segmentation.runtime import GraphRuntime, segnet_graph
 
-        model, x = fused_for_inference(load_segmenter(setup["segmenter"])[0]), frames()  # as it drives
-        return lambda b: torch.softmax(model(x[:b]).logits, 1)
+        model, x = load_segmenter(setup["segmenter"])[0], frames()
+        if name == "segmenter_eager":
+            fused = fused_for_inference(model)
+            return lambda b: torch.softmax(fused(x[:b]).logits, 1)
+        graph = segnet_graph(model)
+        runtime, x = GraphRuntime(with_drivability(graph, config) if name == "drivability" else graph), x.numpy()
+        return lambda b: runtime(x[:b])
     if name == "reduce":
         from racing.perception.oracle.scores import reduce
 
@@ -90,7 +120,7 @@ def _module_runner(name: str, setup: dict):
         return lambda b: reduce(p[:b], config.mode, config.t, config.scores)
     from racing.perception.oracle.rays import score_maps
 
-    if name in ("smoothing", "rays", "memory"):
+    if name in ("smoothing", "rays", "soft_rays", "memory"):
         maps = score_maps(probabilities(), config)
     if name == "smoothing":
         from racing.perception.oracle.scores import gaussian_kernel, smooth
@@ -101,11 +131,20 @@ def _module_runner(name: str, setup: dict):
         from racing.perception.oracle.ipm import RayCaster
 
         caster = RayCaster(setup["camera"], setup["angles"])
+        maps = maps.numpy()  # as the driver's graph gives them
         return lambda b: caster.cast(maps[:b])
+    if name == "soft_rays":
+        from racing.perception.oracle.ipm import RayCaster
+        from racing.perception.oracle.scores import reduce
+
+        caster = RayCaster(setup["camera"], setup["angles"], kernel=config.kernel())
+        unsmoothed = reduce(probabilities(), "weighted", config.t, config.scores)  # the differentiable mode
+        return lambda b: caster.soft_cast(unsmoothed[:b])
     if name == "memory":
         from racing.perception.oracle.ipm import GroundMemory
 
         memories = [GroundMemory(setup["camera"], setup["angles"]) for _ in range(64)]
+        maps = maps.numpy()
 
         def step(b):
             for memory, m in zip(memories[:b], maps[:b]):

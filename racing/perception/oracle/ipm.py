@@ -29,11 +29,13 @@ camera never sees (the sideways ones) are cast on it.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import cv2
 import numpy as np
+import scipy.sparse
 import torch
 
 from racing.configuration import check_fields, positive, require
@@ -216,7 +218,27 @@ def bilinear_taps(row: np.ndarray, col: np.ndarray, inside: np.ndarray, shape: t
     cols = np.clip(c0[..., None, None] + offsets[None, :], 0, w - 1)
     taps = (rows * w + cols).reshape(*row.shape, -1)
     weights = np.where(inside[..., None], spread.reshape(*row.shape, -1), 0.0)
-    return taps, weights.astype(np.float32)
+    return taps, weights
+
+
+def read_matrix(row: np.ndarray, col: np.ndarray, inside: np.ndarray, shape: tuple[int, int],
+                kernel: np.ndarray | None = None) -> scipy.sparse.csr_matrix:
+    """:func:`bilinear_taps` of the points ``inside`` as a sparse (points, H·W) matrix: a raster's
+    reads are ``matrix @ raster.ravel()`` (taps on one pixel, as replicated borders give, add up)."""
+    taps, weights = bilinear_taps(row[inside], col[inside], np.ones(int(inside.sum()), bool), shape, kernel)
+    rows = np.repeat(np.arange(len(taps)), taps.shape[-1])
+    matrix = scipy.sparse.csr_matrix((weights.ravel(), (rows, taps.ravel())), shape=(len(taps), shape[0] * shape[1]))
+    matrix.sum_duplicates()
+    return matrix
+
+
+def sparse_rows(matrix: scipy.sparse.csr_matrix, dtype: torch.dtype) -> torch.Tensor:
+    """``matrix`` as a torch CSR tensor (its product with a dense tensor is differentiable in it)."""
+    with warnings.catch_warnings():  # torch calls its CSR support beta, once a process; products are what is used
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        return torch.sparse_csr_tensor(torch.from_numpy(matrix.indptr.astype(np.int64)),
+                                       torch.from_numpy(matrix.indices.astype(np.int64)),
+                                       torch.from_numpy(matrix.data).to(dtype), matrix.shape, check_invariants=False)
 
 
 @dataclass(frozen=True)
@@ -282,10 +304,13 @@ class RayCaster:
         # positions rounded to 1/32 pixel, as cv2's fixed-point maps round them, so the rays are
         # those the cv2 lookup gave, which the shipped pipeline's evaluations were driven with
         row, col = np.round(row * SUBPIXELS) / SUBPIXELS, np.round(col * SUBPIXELS) / SUBPIXELS
-        self.taps, self.weights = bilinear_taps(row, col, self.known, shape)  # (R, S, 4)
         self.kernel = None if kernel is None else np.asarray(kernel, dtype=np.float64)
-        self.soft_taps, self.soft_weights = (self.taps, self.weights) if kernel is None else \
-            bilinear_taps(row, col, self.known, shape, self.kernel)
+        # the table: for each sample in view, where it sits in (R, S) and the pixels it reads with
+        # their weights (a sparse matrix for the hard cast's one product; a gather for the soft)
+        self._samples = np.flatnonzero(self.known)
+        self._read = read_matrix(row, col, self.known, shape).astype(np.float32)
+        self._soft_read = {dtype: sparse_rows(read_matrix(row, col, self.known, shape, self.kernel), dtype)
+                           for dtype in (torch.float32, torch.float64)}
         # a ray still drivable at its last sample in view is clear if it left the view past the
         # last ground row (an edge further out is beyond what the image resolves), open if it
         # left by a side
@@ -301,7 +326,9 @@ class RayCaster:
         """Rays on a batch of maps (N, H, W), each cut into drivable or not, then sampled."""
         maps = drivable(score_maps, self.config.cut)
         self._check(maps)
-        scores = (maps.reshape(len(maps), maps[0].size if len(maps) else 0)[:, self.taps] * self.weights).sum(-1)
+        scores = np.zeros((len(maps), self.known.size), np.float32)
+        scores[:, self._samples] = (self._read @ maps.reshape(len(maps), -1).T).T
+        scores = scores.reshape(len(maps), *self.known.shape)
         return first_crossing(scores, np.broadcast_to(self.known, scores.shape), self.distance_m, self.reach_m)
 
     def soft_cast(self, score_maps: torch.Tensor) -> torch.Tensor:
@@ -316,9 +343,12 @@ class RayCaster:
         out of view read their first sample's distance: what they read comes from elsewhere.
         """
         self._check(score_maps)
-        taps = torch.from_numpy(self.soft_taps)
-        p = (score_maps.flatten(1)[:, taps] * torch.from_numpy(self.soft_weights).to(score_maps.dtype)).sum(-1)
-        p = torch.where(torch.from_numpy(self.known), p, torch.ones((), dtype=p.dtype))
+        if score_maps.dtype not in self._soft_read:
+            raise ValueError(f"score maps must be float32 or float64, not {score_maps.dtype}")
+        read = (self._soft_read[score_maps.dtype] @ score_maps.flatten(1).T).T
+        p = torch.ones((len(score_maps), self.known.size), dtype=score_maps.dtype)
+        p = p.index_copy(1, torch.from_numpy(self._samples), read)
+        p = p.view(len(score_maps), *self.known.shape)
         d = torch.from_numpy(self.distance_m).to(p.dtype)
         step = torch.diff(d, dim=-1, prepend=d[:, :1])  # Δd_k = d_k - d_(k-1); 0 for the first and the padding
         free = torch.cumprod(p, -1)
