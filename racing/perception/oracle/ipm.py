@@ -259,10 +259,10 @@ class RayCaster:
     Samples in view are those whose four surrounding pixels are all ground rows, within the
     camera's ``view_distance_m`` (the renderer hides what is further) and ``far_m``. The camera
     is fixed on the car, so every sample reads the same pixels in every frame: they are
-    precomputed as a table (:func:`bilinear_taps`), and a cast is a gather of a few thousand
-    pixels, not a pass over the map. ``kernel``: the smoothing that :meth:`soft_cast` folds into
-    its table, so it reads unsmoothed maps (the hard :meth:`cast` reads maps already smoothed,
-    as it cuts them before sampling).
+    precomputed as a table (:func:`read_matrix`), and a cast is one sparse product over a few
+    thousand pixels, not a pass over the map. ``kernel``: the smoothing that :meth:`soft_cast`
+    folds into its table, so it reads unsmoothed maps (the hard :meth:`cast` reads maps already
+    smoothed, as it cuts them before sampling).
     """
 
     def __init__(self, camera: CameraConfig, angles_deg, max_range_m: float = 200.0,
@@ -304,12 +304,11 @@ class RayCaster:
         # positions rounded to 1/32 pixel, as cv2's fixed-point maps round them, so the rays are
         # those the cv2 lookup gave, which the shipped pipeline's evaluations were driven with
         row, col = np.round(row * SUBPIXELS) / SUBPIXELS, np.round(col * SUBPIXELS) / SUBPIXELS
-        self.kernel = None if kernel is None else np.asarray(kernel, dtype=np.float64)
         # the table: for each sample in view, where it sits in (R, S) and the pixels it reads with
-        # their weights (a sparse matrix for the hard cast's one product; a gather for the soft)
+        # their weights, a sparse matrix: a cast's reads are one sparse product
         self._samples = np.flatnonzero(self.known)
         self._read = read_matrix(row, col, self.known, shape).astype(np.float32)
-        self._soft_read = {dtype: sparse_rows(read_matrix(row, col, self.known, shape, self.kernel), dtype)
+        self._soft_read = {dtype: sparse_rows(read_matrix(row, col, self.known, shape, kernel), dtype)
                            for dtype in (torch.float32, torch.float64)}
         # a ray still drivable at its last sample in view is clear if it left the view past the
         # last ground row (an edge further out is beyond what the image resolves), open if it

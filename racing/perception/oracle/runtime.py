@@ -46,8 +46,8 @@ def with_drivability(graph: onnx.GraphProto, config: OracleConfig, probabilities
     kernel = config.kernel()
     if kernel is not None:  # replicated borders, then the convolution (conv is a correlation: flip)
         half = kernel.shape[0] // 2
-        padded = node("Pad", [reduced, constant("oracle_pads", np.array([0, 0, half, half, 0, 0, half, half], np.int64))],
-                      "oracle_padded", mode="edge")
+        pads = constant("oracle_pads", np.array([0, 0, half, half, 0, 0, half, half], np.int64))
+        padded = node("Pad", [reduced, pads], "oracle_padded", mode="edge")
         weight = constant("oracle_kernel", np.ascontiguousarray(np.flip(kernel.numpy(), (0, 1)))[None, None])
         reduced = node("Conv", [padded, weight], "oracle_smoothed", kernel_shape=list(kernel.shape))
     node("Squeeze", [reduced, constant("oracle_channel", np.array([1], np.int64))], DRIVABILITY)
