@@ -17,10 +17,13 @@ from pathlib import Path
 import torch
 
 from racing.atomic import atomic_write_text
-from racing.coupling.bench import MODULES, bench_inference, bench_pipeline, module_bench, module_setup
+from racing.coupling.bench import (MODULES, MODULES_ARE, PER_STEP_MS, bench_inference, bench_pipeline, module_bench,
+                                   module_setup)
 from racing.coupling.drivers import DRIVERS, DriverError, DriverOptions, loaded_paths, one_driver
 from racing.coupling.oracle_driver import OracleDriver
+from racing.perception.common.encoder import fused_for_inference
 from racing.perception.evaluate import bench_segmenter
+from racing.perception.segmentation.model import load_segmenter
 from racing.timing import peak_rss_mb, pinned_to_one_core
 from racing.tracks.catalog import resolve_source
 
@@ -40,7 +43,9 @@ def _pipeline_line(name: str, track: str, p, log: Callable[[str], None]) -> None
     ms = p.per_step_ms
     log(f"{name} pipeline on {track}: {p.steps_per_s:.0f} env steps/s ({p.real_time_factor:.1f}x real time), "
         f"{p.steps} steps, {p.resets} resets; per step ms: camera {ms['camera']:.2f}, "
-        f"perception {ms['cnn']:.2f}, agent {ms['agent']:.2f}, rest {ms['rest']:.2f}")
+        f"perception {ms['perception']:.2f}"
+        + (f" (segmenter {ms['segmenter']:.2f}, oracle {ms['oracle']:.2f})" if "oracle" in ms else "")
+        + f", agent {ms['agent']:.2f}, rest {ms['rest']:.2f}")
 
 
 def report_pixels(options: DriverOptions, track: str, steps: int, repeats: int, json_path: Path | None = None,
@@ -52,7 +57,7 @@ def report_pixels(options: DriverOptions, track: str, steps: int, repeats: int, 
     ray_cnn_label, pixels_label, truth_label = factories
     drivers = {label: factories[label]() for label in (ray_cnn_label, pixels_label)}
     pixels = drivers[pixels_label]
-    if not (isinstance(pixels, OracleDriver) and pixels.segmenter is not None):
+    if not (isinstance(pixels, OracleDriver) and pixels.drivability is not None):
         raise DriverError("--perception: bench-pixels times pixels' segmenter path; give a segmenter checkpoint")
     paths = {label: loaded_paths(factory) for label, factory in factories.items()}
     torch.set_num_threads(1)
@@ -62,7 +67,9 @@ def report_pixels(options: DriverOptions, track: str, steps: int, repeats: int, 
         _batch_lines("ray CNN", paths[ray_cnn_label][-1],
                      lambda b: bench_inference(drivers[ray_cnn_label], b, repeats), log)
         log(f"(peak RSS before loading the models: {before_mb:.0f} MB)")
-        _batch_lines("segmenter", paths[pixels_label][-1], lambda b: bench_segmenter(pixels.segmenter, b, repeats), log)
+        segmenter = fused_for_inference(load_segmenter(paths[pixels_label][-1])[0])  # eager; pixels drives its graph
+        _batch_lines("segmenter (eager torch)", paths[pixels_label][-1],
+                     lambda b: bench_segmenter(segmenter, b, repeats), log)
         timed = {}
         for label, driver in drivers.items():
             timed[label] = bench_pipeline(driver, track, steps)
@@ -83,10 +90,10 @@ def _module_report(paths: dict, labels: tuple[str, str, str], truth_factory, tra
     agent, segmenter, sonarnet = paths[truth_label][0], paths[pixels_label][-1], paths[ray_cnn_label][-1]
     setup = module_setup(agent, segmenter, sonarnet, track)
     modules = {}
-    log(f"{'module':>10} {'ms/frame b1':>12} {'ms/frame b64':>13} {'peak RSS MB':>12} {'base MB':>8}")
+    log(f"{'module':>15} {'ms/frame b1':>12} {'ms/frame b64':>13} {'peak RSS MB':>12} {'base MB':>8}")
     for name in MODULES:
         r = modules[name] = module_bench(name, setup, repeats)
-        log(f"{name:>10} {r['ms_batch1']:>12.3f} {r['ms_batch64']:>13.3f} {r['peak_mb']:>12.0f} {r['base_mb']:>8.0f}")
+        log(f"{name:>15} {r['ms_batch1']:>12.3f} {r['ms_batch64']:>13.3f} {r['peak_mb']:>12.0f} {r['base_mb']:>8.0f}")
     timed[truth_label] = bench_pipeline(truth_factory(), track, steps)
     _pipeline_line(truth_label, track, timed[truth_label], log)
     return {"date": str(datetime.date.today()), "machine": platform.machine(), "python": platform.python_version(),
@@ -94,8 +101,8 @@ def _module_report(paths: dict, labels: tuple[str, str, str], truth_factory, tra
             "agent": agent, "sonarnet": sonarnet, "segmenter": segmenter,
             "peak_mb_is": "the peak resident memory of a fresh process that ran only that module (base_mb: "
                           "that process, imports done, before building it)",
-            "modules": modules, "pipeline_steps_per_s": {label: p.steps_per_s for label, p in timed.items()},
+            "modules": modules, "modules_are": MODULES_ARE,
+            "pipeline_steps_per_s": {label: p.steps_per_s for label, p in timed.items()},
             "pipelines_are": {label: DRIVERS[label.split(":")[0]].help for label in timed},
-            "pipeline_per_step_ms_is": "camera render, cnn (the perception step: the CNN, or the segmenter and "
-                                       "the Oracle), agent, rest (physics, sonar, wrappers)",
+            "pipeline_per_step_ms_is": PER_STEP_MS,
             "pipeline_per_step_ms": {label: p.per_step_ms for label, p in timed.items()}}
