@@ -7,9 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-racing train-coupled --agent models/sonar-agent-uniform/agent.zip --out runs/coupled --iterations 10 --rollout-steps 1024 \
-    --seed 0 --agent-lr 1e-4 --perception-lr 1e-5 --threads 1 \
-    --eval-tracks sweepfield,procedural:circuit:1000011,procedural:circuit:1000012,procedural:technical:1000010
+racing train-coupled --config pipelines/coupled.toml --agent models/sonar-agent-uniform/agent.zip --out runs/coupled
 mkdir -p models/coupled
 cp runs/coupled/{agent.zip,perception.safetensors,history.json,rollout_distance.png} models/coupled/
 racing evaluate --driver coupled --tracks all --episodes 5 --seed 0 --json models/coupled/eval.json \

@@ -6,11 +6,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-racing collect --agent models/sonar-agent-uniform/agent.zip --out data/perception --seed 0 \
-    --procedural-tracks 150 --procedural-style flowing+technical+circuit
+racing collect --config pipelines/collect.toml --agent models/sonar-agent-uniform/agent.zip --out data/perception
 racing plot-weightings --data data/perception --out models/perception-gradient/weightings.png
 for weighting in uniform heuristic gradient; do
-    racing train-perception --data data/perception --weighting "$weighting" --epochs 8 --seed 0 --threads 1 \
+    racing train-perception --config "pipelines/perception_$weighting.toml" --data data/perception \
         --out "runs/perception-$weighting"
     mkdir -p "models/perception-$weighting"
     cp runs/perception-"$weighting"/{perception.safetensors,metrics.json,history.json,loss_curves.png,sample.png,ray_error.png} \

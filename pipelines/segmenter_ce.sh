@@ -10,13 +10,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # the dataset of pipelines/perception.sh (resumed, so a no-op once it is complete)
-racing collect --agent models/sonar-agent-uniform/agent.zip --out data/perception --seed 0 \
-    --procedural-tracks 150 --procedural-style flowing+technical+circuit
-racing train-perception --task segmentation --loss ce --data data/perception --max-train-frames 12000 \
-    --epochs 3 --batch-size 16 --seed 0 --threads 2 --out runs/segmenter-ce-pretrain
-racing train-perception --task segmentation --loss ce --init runs/segmenter-ce-pretrain/perception.safetensors \
-    --data data/perception --max-train-frames 12000 --epochs 3 --batch-size 16 --lr 3e-4 --seed 0 --threads 1 \
-    --out runs/segmenter-ce
+racing collect --config pipelines/collect.toml --agent models/sonar-agent-uniform/agent.zip --out data/perception
+racing train-perception --config pipelines/segmenter_ce_pretrain.toml --data data/perception \
+    --out runs/segmenter-ce-pretrain
+racing train-perception --config pipelines/segmenter_ce.toml --init runs/segmenter-ce-pretrain/perception.safetensors \
+    --data data/perception --out runs/segmenter-ce
 mkdir -p models/segmenter-ce
 cp runs/segmenter-ce/{perception.safetensors,metrics.json,history.json,loss_curves.png} models/segmenter-ce/
 cp runs/segmenter-ce-pretrain/history.json models/segmenter-ce/history_pretrain.json

@@ -8,9 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 [ -f runs/segmenter-ce-pretrain/perception.safetensors ] || pipelines/segmenter_ce.sh
-racing train-perception --task segmentation --loss wasserstein --ground-matrix pipelines/ground_matrix.toml \
-    --init runs/segmenter-ce-pretrain/perception.safetensors --data data/perception --max-train-frames 12000 \
-    --epochs 3 --batch-size 16 --lr 3e-4 --seed 0 --threads 1 --out runs/segmenter-wasserstein
+racing train-perception --config pipelines/segmenter_wasserstein.toml --ground-matrix pipelines/ground_matrix.toml \
+    --init runs/segmenter-ce-pretrain/perception.safetensors --data data/perception --out runs/segmenter-wasserstein
 mkdir -p models/segmenter-wasserstein
 cp runs/segmenter-wasserstein/{perception.safetensors,metrics.json,history.json,loss_curves.png} \
     models/segmenter-wasserstein/

@@ -11,10 +11,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 [ -f runs/segmenter-ce-pretrain/perception.safetensors ] || pipelines/segmenter_ce.sh
-racing train-perception --task segmentation --loss wasserstein-learned --rounds 3 --rl-steps 2000 \
+racing train-perception --config pipelines/segmenter_wasserstein_learned.toml \
     --ground-matrix pipelines/ground_matrix.toml --init runs/segmenter-ce-pretrain/perception.safetensors \
-    --data data/perception --max-train-frames 12000 --epochs 1 --batch-size 16 --lr 3e-4 --seed 0 --threads 1 \
-    --out runs/segmenter-wasserstein-learned
+    --data data/perception --out runs/segmenter-wasserstein-learned
 mkdir -p models/segmenter-wasserstein-learned
 cp runs/segmenter-wasserstein-learned/{perception.safetensors,metrics.json,history.json,loss_curves.png,ground_rounds.json,ground_matrix.png} \
     models/segmenter-wasserstein-learned/

@@ -1,6 +1,6 @@
 """The perception, collect and coupled configs: checked where defined (errors name the key path),
-read from TOML recipes with a command's options laid over them, and the recipes in pipelines/ equal
-to what the pipelines' shell flags give."""
+read from TOML recipes with a command's options laid over them; the pipelines give the recipes in
+pipelines/ and paths alone, and the CLI builds from them the configs their former flags built."""
 
 import math
 import re
@@ -8,7 +8,9 @@ import shlex
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from racing.cli import app
 from racing.configuration import ConfigError, load_config, to_dict, with_overrides
 from racing.coupling.coupled import CoupledConfig
 from racing.errors import RacingError
@@ -140,11 +142,12 @@ def _flags(args: list[str]) -> dict[str, str | None]:
     return flags
 
 
-# each option of the three commands → its config key and type; options that are paths stay options
-TRAIN_PERCEPTION = {"--weighting": ("weighting", str), "--epochs": ("epochs", int), "--batch-size": ("batch_size", int),
-                    "--lr": ("learning_rate", float), "--seed": ("seed", int), "--threads": ("torch_threads", int),
-                    "--max-train-frames": ("max_train_frames", int), "--loss": ("loss", str),
-                    "--rounds": ("learned.rounds", int), "--rl-steps": ("learned.rl_steps", int)}
+# each option of the three commands → its config key and type, written out here apart from the CLI's
+TRAIN_PERCEPTION = {"--task": ("task", str), "--weighting": ("weighting", str), "--epochs": ("epochs", int),
+                    "--batch-size": ("batch_size", int), "--lr": ("learning_rate", float), "--seed": ("seed", int),
+                    "--threads": ("torch_threads", int), "--max-train-frames": ("max_train_frames", int),
+                    "--loss": ("loss", str), "--rounds": ("learned.rounds", int),
+                    "--rl-steps": ("learned.rl_steps", int)}
 COLLECT = {"--seed": ("seed", int), "--procedural-tracks": ("procedural_tracks", int),
            "--procedural-style": ("procedural_styles", lambda v: tuple(v.split("+"))),
            "--train-frames": ("train_frames", int), "--dev-frames": ("dev_frames", int),
@@ -153,43 +156,117 @@ TRAIN_COUPLED = {"--iterations": ("iterations", int), "--rollout-steps": ("rollo
                  "--seed": ("seed", int), "--agent-lr": ("agent.learning_rate", float),
                  "--perception-lr": ("perception.learning_rate", float), "--threads": ("torch_threads", int),
                  "--eval-tracks": ("eval_tracks", lambda v: tuple(v.split(",")))}
-PATHS = {"--agent", "--out", "--data", "--init", "--ground-matrix", "--task"}
+PATHS = {"--agent", "--out", "--data", "--init", "--ground-matrix"}
 
 
-def _overrides(args: list[str], options: dict) -> tuple[dict, dict]:
-    flags = _flags(args)
-    assert not set(flags) - set(options) - PATHS, f"options without a config key: {set(flags) - set(options) - PATHS}"
-    return {options[f][0]: options[f][1](v) for f, v in flags.items() if f in options}, flags
+def _expected(command: str, flags: list[str]):
+    """The config ``flags`` (no recipe) stand for, by this file's own tables: each option sets its key."""
+    table = {"train-perception": TRAIN_PERCEPTION, "collect": COLLECT, "train-coupled": TRAIN_COUPLED}[command]
+    given = _flags(flags)
+    assert set(given) <= set(table), f"options without a config key: {set(given) - set(table)}"
+    overrides = {table[f][0]: table[f][1](v) for f, v in given.items()}
+    if command == "collect":
+        return CollectConfig(**overrides)
+    if command == "train-coupled":
+        return CoupledConfig.from_toml(None, overrides)
+    task = overrides.pop("task", None)
+    return training_config(None, task, overrides)
 
 
-@pytest.mark.parametrize("recipe, script, out", [
-    ("perception_uniform.toml", "perception.sh", "runs/perception-uniform"),
-    ("perception_heuristic.toml", "perception.sh", "runs/perception-heuristic"),
-    ("perception_gradient.toml", "perception.sh", "runs/perception-gradient"),
-    ("segmenter_ce_pretrain.toml", "segmenter_ce.sh", "runs/segmenter-ce-pretrain"),
-    ("segmenter_ce.toml", "segmenter_ce.sh", "runs/segmenter-ce"),
-    ("segmenter_wasserstein.toml", "segmenter_wasserstein.sh", "runs/segmenter-wasserstein"),
-    ("segmenter_wasserstein_learned.toml", "segmenter_wasserstein_learned.sh", "runs/segmenter-wasserstein-learned"),
+# the options each recipe's command gave before the recipe took them over (pipelines/*.sh at 95a71d8)
+OLD_FLAGS = {
+    "perception_uniform.toml": "--weighting uniform --epochs 8 --seed 0 --threads 1",
+    "perception_heuristic.toml": "--weighting heuristic --epochs 8 --seed 0 --threads 1",
+    "perception_gradient.toml": "--weighting gradient --epochs 8 --seed 0 --threads 1",
+    "segmenter_ce_pretrain.toml": "--task segmentation --loss ce --max-train-frames 12000 --epochs 3 --batch-size 16 "
+                                  "--seed 0 --threads 2",
+    "segmenter_ce.toml": "--task segmentation --loss ce --max-train-frames 12000 --epochs 3 --batch-size 16 --lr 3e-4 "
+                         "--seed 0 --threads 1",
+    "segmenter_wasserstein.toml": "--task segmentation --loss wasserstein --max-train-frames 12000 --epochs 3 "
+                                  "--batch-size 16 --lr 3e-4 --seed 0 --threads 1",
+    "segmenter_wasserstein_learned.toml": "--task segmentation --loss wasserstein-learned --rounds 3 --rl-steps 2000 "
+                                          "--max-train-frames 12000 --epochs 1 --batch-size 16 --lr 3e-4 --seed 0 "
+                                          "--threads 1",
+    "collect.toml": "--seed 0 --procedural-tracks 150 --procedural-style flowing+technical+circuit",
+    "coupled.toml": "--iterations 10 --rollout-steps 1024 --seed 0 --agent-lr 1e-4 --perception-lr 1e-5 --threads 1 "
+                    "--eval-tracks sweepfield,procedural:circuit:1000011,procedural:circuit:1000012,"
+                    "procedural:technical:1000010",
+}
+
+
+class _Built(Exception):
+    """What the trainer stubs raise: the config the command built, before any work."""
+
+
+@pytest.fixture
+def cli_config(monkeypatch):
+    """The config a ``racing`` command line builds: the command run, from the repository root, up to
+    its trainer, which stops it."""
+    import racing.cli.coupling as coupling_cli
+    import racing.cli.perception as perception_cli
+
+    def stop(*args, **kwargs):
+        [config] = [a for a in args if isinstance(a, (PerceptionTrainConfig, SegmenterTrainConfig, CollectConfig,
+                                                      CoupledConfig))]
+        raise _Built(config)
+
+    for module, trainer in [(perception_cli, "train_perception"), (perception_cli, "train_segmenter"),
+                            (perception_cli, "run_collect"), (coupling_cli, "train_coupled")]:
+        monkeypatch.setattr(module, trainer, stop)
+    monkeypatch.chdir(PIPELINES.parent)
+
+    def build(args: list[str]):
+        result = CliRunner().invoke(app, args)
+        assert isinstance(result.exception, _Built), (args, result.output, result.exception)
+        return result.exception.args[0]
+    return build
+
+
+@pytest.mark.parametrize("recipe, script, command", [
+    ("perception_uniform.toml", "perception.sh", "train-perception"),
+    ("perception_heuristic.toml", "perception.sh", "train-perception"),
+    ("perception_gradient.toml", "perception.sh", "train-perception"),
+    ("segmenter_ce_pretrain.toml", "segmenter_ce.sh", "train-perception"),
+    ("segmenter_ce.toml", "segmenter_ce.sh", "train-perception"),
+    ("segmenter_wasserstein.toml", "segmenter_wasserstein.sh", "train-perception"),
+    ("segmenter_wasserstein_learned.toml", "segmenter_wasserstein_learned.sh", "train-perception"),
+    ("collect.toml", "perception.sh", "collect"),
+    ("collect.toml", "segmenter_ce.sh", "collect"),
+    ("coupled.toml", "coupled.sh", "train-coupled"),
 ])
-def test_training_recipes_are_the_pipelines_flags(recipe, script, out):
-    weighting = out.removeprefix("runs/perception-")
-    commands = [[a.replace("$weighting", weighting) for a in args]
-                for args in _shell_commands(script, "train-perception")]
-    [args] = [a for a in commands if _flags(a)["--out"] == out]
-    overrides, flags = _overrides(args, TRAIN_PERCEPTION)
-    task = flags.get("--task", "rays")
-    # the configs' defaults are train-perception's, so the flags given are all that differ
-    assert training_config(PIPELINES / recipe) == training_config(None, task, overrides)
-    assert training_config(PIPELINES / recipe, task) == training_config(PIPELINES / recipe)
+def test_a_pipeline_gives_its_recipe_and_paths_and_gets_the_config_of_its_old_flags(recipe, script, command,
+                                                                                    cli_config):
+    weighting = recipe.removeprefix("perception_").removesuffix(".toml")  # perception.sh's loop variable
+    commands = [[a.replace("$weighting", weighting) for a in args] for args in _shell_commands(script, command)]
+    [args] = [a for a in commands if _flags(a).get("--config") == f"pipelines/{recipe}"]
+    paths = {flag: value for flag, value in _flags(args).items() if flag != "--config"}
+    assert set(paths) <= PATHS, f"{script}: options beside the recipe that are not paths: {set(paths) - PATHS}"
+    old = [command, *(part for flag, value in paths.items() for part in (flag, value)), *shlex.split(OLD_FLAGS[recipe])]
+    from_recipe = cli_config([command, *args])
+    assert from_recipe == cli_config(old) == _expected(command, shlex.split(OLD_FLAGS[recipe]))
 
 
-def test_collect_and_coupled_recipes_are_the_pipelines_flags():
-    for script in ("perception.sh", "segmenter_ce.sh"):
-        [args] = _shell_commands(script, "collect")
-        assert CollectConfig.from_toml(PIPELINES / "collect.toml") == CollectConfig(**_overrides(args, COLLECT)[0])
-    [args] = _shell_commands("coupled.sh", "train-coupled")
-    overrides, _ = _overrides(args, TRAIN_COUPLED)
-    assert CoupledConfig.from_toml(PIPELINES / "coupled.toml") == CoupledConfig.from_toml(None, overrides)
+def test_options_given_beside_a_recipe_override_it(cli_config):
+    config = cli_config(["train-perception", "--config", "pipelines/segmenter_wasserstein_learned.toml",
+                         "--ground-matrix", "pipelines/ground_matrix.toml", "--epochs", "2", "--rl-steps", "0",
+                         "--lr", "1e-4", "--task", "joint"])
+    assert (config.task, config.epochs, config.learning_rate, config.learned.rl_steps, config.learned.rounds,
+            config.max_train_frames) == ("joint", 2, 1e-4, 0, 3, 12000)
+    config = cli_config(["collect", "--config", "pipelines/collect.toml", "--procedural-style", "hairpin",
+                         "--train-tracks", "sweepfield"])
+    assert (config.procedural_styles, config.train_tracks, config.procedural_tracks) == (("hairpin",), ("sweepfield",),
+                                                                                         150)
+    config = cli_config(["train-coupled", "--config", "pipelines/coupled.toml", "--supervised-weight", "0.5",
+                         "--eval-tracks", "procedural:7"])
+    assert (config.perception.supervised_weight, config.perception.learning_rate, config.eval_tracks,
+            config.torch_threads) == (0.5, 1e-5, ("procedural:7",), 1)
+
+
+def test_without_a_recipe_the_commands_build_the_configs_defaults(cli_config):
+    assert cli_config(["train-perception"]) == PerceptionTrainConfig()
+    assert cli_config(["train-perception", "--task", "segmentation"]) == SegmenterTrainConfig()
+    assert cli_config(["collect"]) == CollectConfig()
+    assert cli_config(["train-coupled"]) == CoupledConfig()
 
 
 def test_options_override_a_recipe_and_none_leaves_its_value():

@@ -14,7 +14,7 @@ import typer
 from racing.agents.learner import AgentUpdateConfig
 from racing.agents.policy import SonarAgent
 from racing.atomic import atomic_write_text
-from racing.cli.options import (AGENT_HELP, agent_file, dir_out, fail, file_out, finite, interrupt_note,
+from racing.cli.options import (AGENT_HELP, agent_file, dir_out, fail, file_out, finite, given, interrupt_note,
                                 perception_file, reported, seed, split)
 from racing.configuration import ConfigError
 from racing.coupling.coupled import CoupledConfig, train_coupled
@@ -29,44 +29,60 @@ from racing.shipped import RAY_CNN_AGENT, ray_cnn
 from racing.tracks.catalog import parse_tracks, selection_tracks
 
 
+COUPLED_OPTIONS = {"iterations": "--iterations", "n_envs": "--envs", "rollout_steps": "--rollout-steps",
+                   "n_epochs": "--epochs", "batch_size": "--batch-size", "agent.learning_rate": "--agent-lr",
+                   "perception.learning_rate": "--perception-lr", "perception.supervised_weight": "--supervised-weight",
+                   "eval_tracks": "--eval-tracks", "eval_max_sim_time_s": "--eval-seconds",
+                   "eval_episodes": "--eval-episodes", "seed": "--seed", "torch_threads": "--threads"}
+"""train-coupled's options that set a CoupledConfig key: key path → option."""
+
+
 def train_coupled_command(
+    recipe: Path = typer.Option(None, "--config", help="A recipe: a TOML file of CoupledConfig keys (see "
+                                "pipelines/coupled.toml); the options given beside it override its keys."),
     agent: Path = typer.Option(None, "--agent", help=f"{AGENT_HELP} to start from; the ray CNNs' agent by default.",
                                callback=agent_file),
     perception: Path = typer.Option(None, "--perception", help="Start CNN (a checkpoint or model folder); the "
                                     "shipped default ray CNN by default.", callback=perception_file),
     out: Path = typer.Option(Path("runs/coupled"), "--out", help="Output directory (best pair at the top, last/).",
                              callback=dir_out),
-    iterations: int = typer.Option(10, "--iterations", min=1, help="Rollout-and-update iterations."),
-    n_envs: int = typer.Option(8, "--envs", min=1, help="Rollout envs (the agent's training tracks)."),
-    rollout_steps: int = typer.Option(1024, "--rollout-steps", min=1, help="Steps per env and iteration."),
-    epochs: int = typer.Option(2, "--epochs", min=1, help="Passes over each rollout."),
-    batch_size: int = typer.Option(256, "--batch-size", min=1, help="Minibatch size."),
-    agent_lr: float = typer.Option(1e-4, "--agent-lr", min=0.0, help="The agent's learning rate.", callback=finite),
-    perception_lr: float = typer.Option(1e-5, "--perception-lr", min=0.0, help="The CNN's learning rate.",
-                                        callback=finite),
+    iterations: int = typer.Option(None, "--iterations",
+                                   help=f"Rollout-and-update iterations (default {CoupledConfig.iterations})."),
+    n_envs: int = typer.Option(None, "--envs", help="Rollout envs, on the agent's training tracks (default "
+                               f"{CoupledConfig.n_envs})."),
+    rollout_steps: int = typer.Option(None, "--rollout-steps", help="Steps per env and iteration (default "
+                                      f"{CoupledConfig.rollout_steps:,})."),
+    epochs: int = typer.Option(None, "--epochs", help=f"Passes over each rollout (default {CoupledConfig.n_epochs})."),
+    batch_size: int = typer.Option(None, "--batch-size", help=f"Minibatch size (default {CoupledConfig.batch_size})."),
+    agent_lr: float = typer.Option(None, "--agent-lr", help="The agent's learning rate (default "
+                                   f"{AgentUpdateConfig.learning_rate:g})."),
+    perception_lr: float = typer.Option(None, "--perception-lr", help="The CNN's learning rate (default "
+                                        f"{PerceptionUpdateConfig.learning_rate:g})."),
     supervised_weight: float = typer.Option(
-        0.0, "--supervised-weight", min=0.0, callback=finite,
-        help="Weight of the CNN's L2 loss to the true rays on the rollout frames, beside dL/dŷ (0: Eq. 2 alone)."),
-    eval_tracks: str = typer.Option("sweepfield,procedural:1000000,procedural:technical:1000000", "--eval-tracks",
-                                    help="Tracks the pair is scored on after every iteration (not dev or test)."),
-    eval_seconds: float = typer.Option(1200.0, "--eval-seconds", min=1.0, callback=finite,
-                                       help="Cap of each scoring episode in simulated seconds (and 1 lap)."),
-    eval_episodes: int = typer.Option(1, "--eval-episodes", min=1,
-                                      help="Scoring episodes per track (start poses jittered by seed)."),
-    seed_value: int = typer.Option(0, "--seed", help="Seed of the rollouts and minibatches.", callback=seed),
-    threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
+        None, "--supervised-weight", help="Weight of the CNN's L2 loss to the true rays on the rollout frames, beside "
+        f"dL/dŷ (default {PerceptionUpdateConfig.supervised_weight:g}: Eq. 2 alone)."),
+    eval_tracks: str = typer.Option(None, "--eval-tracks", help="Tracks the pair is scored on after every iteration, "
+                                    f"not dev or test (default {','.join(CoupledConfig.eval_tracks)})."),
+    eval_seconds: float = typer.Option(None, "--eval-seconds", help="Cap of each scoring episode in simulated "
+                                       f"seconds, and 1 lap (default {CoupledConfig.eval_max_sim_time_s:g})."),
+    eval_episodes: int = typer.Option(None, "--eval-episodes", help="Scoring episodes per track, start poses "
+                                      f"jittered by seed (default {CoupledConfig.eval_episodes})."),
+    seed_value: int = typer.Option(None, "--seed", help="Seed of the rollouts and minibatches (default "
+                                   f"{CoupledConfig.seed})."),
+    threads: int = typer.Option(None, "--threads", help=f"Torch threads (default {CoupledConfig.torch_threads})."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Retrain agent and CNN together from pixels: the CNN learns from the agent's dL/dŷ (paper §3.4)."""
-    torch.set_num_threads(threads)
-    with reported(ValueError):
-        scored_on = tuple(selection_tracks(eval_tracks, ("dev", "val", "test"), "score the coupled pair"))
-        config = CoupledConfig(iterations=iterations, n_envs=n_envs, rollout_steps=rollout_steps, n_epochs=epochs,
-                               batch_size=batch_size, seed=seed_value, eval_tracks=scored_on,
-                               eval_max_sim_time_s=eval_seconds, eval_episodes=eval_episodes,
-                               agent=replace(AgentUpdateConfig(), learning_rate=agent_lr),
-                               perception=replace(PerceptionUpdateConfig(), learning_rate=perception_lr,
-                                                  supervised_weight=supervised_weight))
+    with reported():
+        scored_on = None if eval_tracks is None else \
+            tuple(selection_tracks(eval_tracks, ("dev", "val", "test"), "score the coupled pair"))
+    overrides = {"iterations": iterations, "n_envs": n_envs, "rollout_steps": rollout_steps, "n_epochs": epochs,
+                 "batch_size": batch_size, "agent.learning_rate": agent_lr, "perception.learning_rate": perception_lr,
+                 "perception.supervised_weight": supervised_weight, "eval_tracks": scored_on,
+                 "eval_max_sim_time_s": eval_seconds, "eval_episodes": eval_episodes, "seed": seed_value,
+                 "torch_threads": threads}
+    with reported(options=given(overrides, COUPLED_OPTIONS)):
+        config = CoupledConfig.from_toml(recipe, overrides)
     with reported(), interrupt_note(lambda: f"the best pair so far is in {out}, the last in {out / 'last'}"
                                     if (out / "agent.zip").is_file() else "no pair was written"):
         result = train_coupled(agent or RAY_CNN_AGENT, perception or ray_cnn(), out, config, progress, log=typer.echo)

@@ -9,10 +9,11 @@ from __future__ import annotations
 import math
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, NoReturn
+from typing import Any, Callable, Mapping, NoReturn
 
 import typer
 
+from racing.configuration import ConfigError
 from racing.coupling.drivers import sonar_source
 from racing.distributed import check_installed
 from racing.errors import RacingError
@@ -37,12 +38,20 @@ def fail(message: str) -> NoReturn:
 
 
 @contextmanager
-def reported(*more: type[Exception]):
-    """A user's error (or one of ``more``) raised in the block as its one line and exit 2."""
+def reported(*more: type[Exception], options: Mapping[str, str] | None = None):
+    """A user's error (or one of ``more``) raised in the block as its one line and exit 2. A
+    config's error whose key path is one of ``options`` (key path → option, the options given)
+    names the option: ``--lr: must be positive, not -1.0``; one from a recipe names its file."""
     try:
         yield
     except USER_ERRORS + more as err:
-        fail(str(err))
+        option = (options or {}).get(err.key) if isinstance(err, ConfigError) else None
+        fail(f"{option}: {err.problem}" if option else str(err))
+
+
+def given(overrides: Mapping[str, Any], options: Mapping[str, str]) -> dict[str, str]:
+    """The options of ``options`` (key path → option) that were given: not None in ``overrides``."""
+    return {key: options[key] for key, value in overrides.items() if value is not None}
 
 
 @contextmanager

@@ -4,7 +4,6 @@ and ``bench-pixels``."""
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -15,13 +14,14 @@ import typer
 from racing.agents.policy import SonarAgent
 from racing.atomic import atomic_write_text
 from racing.bench.pixels import report_pixels
-from racing.cli.options import (AGENT_HELP, RAY_HELP, agent_file, dir_out, fail, file_out, finite,
-                                interrupt_note, perception_file, ray, reported, seed, split)
+from racing.cli.options import (AGENT_HELP, RAY_HELP, agent_file, dir_out, fail, file_out, given, interrupt_note,
+                                perception_file, ray, reported, seed, split)
 from racing.coupling.drivers import DriverOptions, parse_weightings
 from racing.perception.common.collect import CollectConfig
 from racing.perception.common.collect import collect as run_collect
 from racing.perception.common.dataset import load_split
 from racing.perception.evaluate import evaluate_perception
+from racing.perception.recipes import training_config
 from racing.perception.plots import plot_confusion, plot_segmentation_sample
 from racing.perception.sonarnet.plots import plot_weightings
 from racing.perception.segmentation.model import CLASSES
@@ -29,56 +29,68 @@ from racing.perception.segmentation.train import LearnedGroundConfig, SegmenterT
 from racing.perception.segmentation.wasserstein import load_ground_matrix
 from racing.perception.sonarnet.train import PerceptionTrainConfig, train_perception
 from racing.shipped import RAY_CNN_AGENT
-from racing.tracks.catalog import parse_tracks, tracks_in_split
+from racing.tracks.catalog import parse_tracks
 
 
-def _track_list(spec: str | None, split_name: str) -> tuple[str, ...]:
+COLLECT_OPTIONS = {"train_frames": "--train-frames", "dev_frames": "--dev-frames", "test_frames": "--test-frames",
+                   "train_tracks": "--train-tracks", "dev_tracks": "--dev-tracks", "test_tracks": "--test-tracks",
+                   "procedural_tracks": "--procedural-tracks", "procedural_styles": "--procedural-style",
+                   "shard_rows": "--shard-rows", "behaviour_perception": "--behaviour-perception", "seed": "--seed"}
+"""collect's options that set a CollectConfig key: key path → option."""
+RECIPE_HELP = "A recipe: a TOML file of {} keys (see pipelines/); the options given beside it override its keys."
+
+
+def _track_list(spec: str | None) -> tuple[str, ...] | None:
     if spec is None:
-        return tuple(sorted(t.name for t in tracks_in_split(split_name)))
+        return None
     with reported():
         return tuple(parse_tracks(spec))
 
 
 def collect(
+    recipe: Path = typer.Option(None, "--config", help=RECIPE_HELP.format("CollectConfig")),
     out: Path = typer.Option(Path("data/perception"), "--out", help="Dataset directory (resumed if it exists).",
                              callback=dir_out),
     agent: Path = typer.Option(None, "--agent", help=f"{AGENT_HELP}: the teacher, whose rays the CNN learns; by "
                                "default the ray CNNs' agent (uniform rays).", callback=agent_file),
-    train_frames: int = typer.Option(30_000, "--train-frames", min=0, help="Frames from the train tracks."),
-    dev_frames: int = typer.Option(3_000, "--dev-frames", min=0, help="Frames from the dev tracks."),
-    test_frames: int = typer.Option(3_000, "--test-frames", min=0, help="Frames from the test tracks."),
+    train_frames: int = typer.Option(None, "--train-frames",
+                                     help=f"Frames from the train tracks (default {CollectConfig.train_frames:,})."),
+    dev_frames: int = typer.Option(None, "--dev-frames",
+                                   help=f"Frames from the dev tracks (default {CollectConfig.dev_frames:,})."),
+    test_frames: int = typer.Option(None, "--test-frames",
+                                    help=f"Frames from the test tracks (default {CollectConfig.test_frames:,})."),
     train_tracks: str = typer.Option(None, "--train-tracks", help="Train tracks (default: the train split)."),
     dev_tracks: str = typer.Option(None, "--dev-tracks", help="Dev tracks (default: the dev split)."),
     test_tracks: str = typer.Option(None, "--test-tracks", help="Test tracks (default: the test split)."),
-    procedural_tracks: int = typer.Option(100, "--procedural-tracks", min=0,
+    procedural_tracks: int = typer.Option(None, "--procedural-tracks",
                                           help="Also train frames from this many procedural tracks, split among "
-                                               "the styles."),
-    procedural_style: str = typer.Option("flowing+technical", "--procedural-style",
-                                         help="Styles of the procedural tracks, joined by '+'."),
-    shard_rows: int = typer.Option(1_000, "--shard-rows", min=1, help="Frames per shard file."),
+                                               f"the styles (default {CollectConfig.procedural_tracks})."),
+    procedural_style: str = typer.Option(None, "--procedural-style",
+                                         help="Styles of the procedural tracks, joined by '+' (default "
+                                              f"{'+'.join(CollectConfig.procedural_styles)})."),
+    shard_rows: int = typer.Option(None, "--shard-rows",
+                                   help=f"Frames per shard file (default {CollectConfig.shard_rows:,})."),
     behaviour_perception: Path = typer.Option(None, "--behaviour-perception",
                                               help="DAgger: the teacher drives on this CNN's rays (a checkpoint or "
                                                    "model folder), so the frames come from the states the pixel "
                                                    "pipeline reaches.", callback=perception_file),
-    seed_value: int = typer.Option(0, "--seed", help="Seed of every episode, perturbation and start pose.",
-                                   callback=seed),
+    seed_value: int = typer.Option(None, "--seed", help="Seed of every episode, perturbation and start pose "
+                                   f"(default {CollectConfig.seed})."),
     workers: int = typer.Option(None, "--workers", min=1, help="Processes; the number of cores by default."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ray_address: str = typer.Option(None, "--ray", help=RAY_HELP, callback=ray),
 ) -> None:
     """Record stacked camera frames with the true sonar, masks and the agent's gradients (perturbed driving)."""
+    overrides = {"train_frames": train_frames, "dev_frames": dev_frames, "test_frames": test_frames,
+                 "train_tracks": _track_list(train_tracks), "dev_tracks": _track_list(dev_tracks),
+                 "test_tracks": _track_list(test_tracks), "procedural_tracks": procedural_tracks,
+                 "procedural_styles": None if procedural_style is None else tuple(procedural_style.split("+")),
+                 "shard_rows": shard_rows, "seed": seed_value,
+                 "behaviour_perception": None if behaviour_perception is None else str(behaviour_perception)}
     agent_path = agent or RAY_CNN_AGENT
-    with reported():
+    with reported(options=given(overrides, COLLECT_OPTIONS)):
+        config = CollectConfig.from_toml(recipe, overrides)
         teacher = SonarAgent.load(agent_path)
-    try:
-        config = CollectConfig(train_tracks=_track_list(train_tracks, "train"),
-                               dev_tracks=_track_list(dev_tracks, "dev"), test_tracks=_track_list(test_tracks, "test"),
-                               procedural_tracks=procedural_tracks, procedural_styles=tuple(procedural_style.split("+")),
-                               train_frames=train_frames, dev_frames=dev_frames, test_frames=test_frames,
-                               shard_rows=shard_rows, seed=seed_value,
-                               behaviour_perception=None if behaviour_perception is None else str(behaviour_perception))
-    except ValueError as err:
-        fail(f"--procedural-style {procedural_style!r}: {err}")
     info = {"path": str(agent_path), "num_timesteps": teacher.metadata.get("num_timesteps"),
             "seed": teacher.metadata.get("seed")}
     with reported(), interrupt_note(lambda: f"the shards finished so far are in {out}; the same command resumes"):
@@ -102,75 +114,94 @@ def plot_weightings_command(
     typer.echo(f"wrote {out}")
 
 
+TRAINING_OPTIONS = {"task": "--task", "weighting": "--weighting", "epochs": "--epochs", "batch_size": "--batch-size",
+                    "learning_rate": "--lr", "seed": "--seed", "torch_threads": "--threads",
+                    "max_train_frames": "--max-train-frames"}
+"""train-perception's options that set a key of either training config: key path → option."""
+SEGMENTER_OPTIONS = {"loss": "--loss", "learned.rounds": "--rounds", "learned.rl_steps": "--rl-steps"}
+"""Those that set a SegmenterTrainConfig key alone."""
+
+
 def train_perception_command(
+    recipe: Path = typer.Option(None, "--config", help=RECIPE_HELP.format("[sonarnet] or [segnet]")),
     data: list[Path] = typer.Option([Path("data/perception")], "--data",
                                     help="A dataset from `racing collect`; repeat it to train on several (DAgger)."),
     init: Path = typer.Option(None, "--init", help="Start from this CNN checkpoint's (or model folder's) weights "
                               "(a DAgger round).", callback=perception_file),
-    out: Path = typer.Option(None, "--out", help="Output directory (default runs/perception-WEIGHTING).",
-                             callback=dir_out),
-    weighting: str = typer.Option("gradient", "--weighting", help="uniform, heuristic or gradient."),
-    epochs: int = typer.Option(10, "--epochs", min=1, help="Passes over the training split."),
-    batch_size: int = typer.Option(64, "--batch-size", min=1, help="Minibatch size."),
-    learning_rate: float = typer.Option(1e-3, "--lr", min=0.0, help="Peak learning rate (cosine schedule).",
-                                        callback=finite),
-    seed_value: int = typer.Option(0, "--seed", help="Seed of the initial weights, shuffling and mirroring.",
-                                   callback=seed),
-    threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
+    out: Path = typer.Option(None, "--out", help="Output directory (default runs/perception-WEIGHTING, or "
+                             "runs/segmenter-TASK-LOSS).", callback=dir_out),
+    weighting: str = typer.Option(None, "--weighting", help="uniform, heuristic or gradient (default "
+                                  f"{PerceptionTrainConfig.weighting})."),
+    epochs: int = typer.Option(None, "--epochs",
+                               help=f"Passes over the training split (default {PerceptionTrainConfig.epochs})."),
+    batch_size: int = typer.Option(None, "--batch-size",
+                                   help=f"Minibatch size (default {PerceptionTrainConfig.batch_size})."),
+    learning_rate: float = typer.Option(None, "--lr", help="Peak learning rate, cosine schedule (default "
+                                        f"{PerceptionTrainConfig.learning_rate:g})."),
+    seed_value: int = typer.Option(None, "--seed", help="Seed of the initial weights, shuffling and mirroring "
+                                   f"(default {PerceptionTrainConfig.seed})."),
+    threads: int = typer.Option(None, "--threads",
+                                help=f"Torch threads (default {PerceptionTrainConfig.torch_threads})."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
-    task: str = typer.Option("rays", "--task", help="rays (SonarNet), segmentation (SegNet masks) or joint "
-                             "(masks and rays, shared trunk)."),
-    loss: str = typer.Option(None, "--loss", help="segmentation/joint: ce (default), wasserstein (hand-set D, "
-                             "--ground-matrix) or wasserstein-learned (D learned with an actor-critic)."),
+    task: str = typer.Option(None, "--task", help="rays (SonarNet), segmentation (SegNet masks) or joint "
+                             "(masks and rays, shared trunk); default rays, or the recipe's table."),
+    loss: str = typer.Option(None, "--loss", help="segmentation/joint: ce, wasserstein (hand-set D, --ground-matrix) "
+                             "or wasserstein-learned (D learned with an actor-critic); default "
+                             f"{SegmenterTrainConfig.loss}."),
     ground_matrix: Path = typer.Option(None, "--ground-matrix", help="wasserstein: the ground matrix D (.toml or "
                                        ".json); wasserstein-learned: the hand-set D to draw the learned one beside."),
-    max_train_frames: int = typer.Option(0, "--max-train-frames", min=0,
-                                         help="A seeded random subset of the train split (0: all)."),
-    rounds: int = typer.Option(4, "--rounds", min=1, help="wasserstein-learned: rounds of D update, actor-critic "
-                               "and --epochs segmenter epochs."),
-    rl_steps: int = typer.Option(2000, "--rl-steps", min=0, help="wasserstein-learned: actor-critic env steps a round."),
+    max_train_frames: int = typer.Option(None, "--max-train-frames",
+                                         help="A seeded random subset of the train split (default "
+                                              f"{PerceptionTrainConfig.max_train_frames}: all)."),
+    rounds: int = typer.Option(None, "--rounds", help="wasserstein-learned: rounds of D update, actor-critic "
+                               f"and --epochs segmenter epochs (default {LearnedGroundConfig.rounds})."),
+    rl_steps: int = typer.Option(None, "--rl-steps", help="wasserstein-learned: actor-critic env steps a round "
+                                 f"(default {LearnedGroundConfig.rl_steps:,})."),
 ) -> None:
     """Train the SonarNet CNN (3 frames → 19 rays), or with --task a SegNet segmenter; keeps the
     best-on-dev checkpoint and draws the figures."""
-    if task == "rays" and (loss is not None or ground_matrix is not None):
-        fail("--loss and --ground-matrix are for --task segmentation or joint")
-    loss = loss or "ce"
-    try:
-        if task == "rays":
-            config = PerceptionTrainConfig(weighting=weighting, epochs=epochs, batch_size=batch_size,
-                                           learning_rate=learning_rate, seed=seed_value, torch_threads=threads,
-                                           max_train_frames=max_train_frames)
-        else:
-            config = SegmenterTrainConfig(task=task, loss=loss, weighting=weighting, epochs=epochs,
-                                          batch_size=batch_size, learning_rate=learning_rate, seed=seed_value,
-                                          torch_threads=threads, max_train_frames=max_train_frames,
-                                          learned=replace(LearnedGroundConfig(), rounds=rounds, rl_steps=rl_steps))
-    except ValueError as err:
-        fail(f"{'--weighting/--lr/--epochs' if task == 'rays' else '--task/--loss/--weighting/--lr'}: {err}")
-    if task != "rays" and loss == "wasserstein" and ground_matrix is None:
-        fail("--loss wasserstein: give the ground matrix D with --ground-matrix FILE (.toml or .json)")
-    if task != "rays" and loss == "ce" and ground_matrix is not None:
+    overrides = {"weighting": weighting, "epochs": epochs, "batch_size": batch_size, "learning_rate": learning_rate,
+                 "seed": seed_value, "torch_threads": threads, "max_train_frames": max_train_frames}
+    segmenter_overrides = {"loss": loss, "learned.rounds": rounds, "learned.rl_steps": rl_steps}
+    options = given({"task": task, **overrides, **segmenter_overrides}, {**TRAINING_OPTIONS, **SEGMENTER_OPTIONS})
+    with reported(options=options):
+        config = training_config(recipe, task, overrides)
+        if isinstance(config, SegmenterTrainConfig):
+            config = training_config(recipe, task, {**overrides, **segmenter_overrides})
+    segmenter_only = [option for key, option in options.items() if key in SEGMENTER_OPTIONS]
+    if ground_matrix is not None:
+        segmenter_only.append("--ground-matrix")
+    if isinstance(config, PerceptionTrainConfig):
+        if segmenter_only:
+            fail(f"{', '.join(segmenter_only)}: for segmenters only (--task segmentation or joint, or a [segnet] "
+                 "recipe)")
+    elif ground_matrix is None and config.loss == "wasserstein":
+        loss_input = "--loss" if loss is not None else f"{recipe}: segnet.loss"
+        fail(f"{loss_input} wasserstein: give the ground matrix D with --ground-matrix FILE (.toml or .json)")
+    elif ground_matrix is not None and config.loss == "ce":
         fail("--ground-matrix: the ce loss has no ground matrix")
     with reported():
         ground = None if ground_matrix is None else load_ground_matrix(ground_matrix)
-    out = dir_out(out or Path(f"runs/perception-{weighting}" if task == "rays" else f"runs/segmenter-{task}-{loss}"))
+    rays = isinstance(config, PerceptionTrainConfig)
+    out = dir_out(out or Path(f"runs/perception-{config.weighting}" if rays
+                              else f"runs/segmenter-{config.task}-{config.loss}"))
     checkpoint = out / "perception.safetensors"
     with reported(), interrupt_note(lambda: f"the best checkpoint so far is {checkpoint}" if checkpoint.is_file()
                                     else "no checkpoint was written"):
-        if task == "rays":
+        if rays:
             result = train_perception(data, out, config, progress, log=typer.echo, init=init)
         else:
-            result = train_segmenter(data, out, config, ground if loss == "wasserstein" else None, progress,
+            result = train_segmenter(data, out, config, ground if config.loss == "wasserstein" else None, progress,
                                      log=typer.echo, init=init, reference_ground=ground)
     final = result.test or result.dev
     scored = "test" if result.test else "dev"
-    if task == "rays":
+    if rays:
         typer.echo(f"best epoch {result.best_epoch}: {scored} |error| {final['mae_m']:.2f} m, rmse "
                    f"{final['rmse_m']:.2f} m; {result.checkpoint} ({result.wall_time_s / 60:.1f} min)")
         return
-    rays = f", rays |error| {final['ray_mae_m']:.2f} m" if "ray_mae_m" in final else ""
+    rays_error = f", rays |error| {final['ray_mae_m']:.2f} m" if "ray_mae_m" in final else ""
     typer.echo(f"best epoch {result.best_epoch}: {scored} mIoU {final['miou']:.4f}, pixel accuracy "
-               f"{final['pixel_accuracy']:.4f}, severe-error rate {final['severe_error_rate']:.5f}{rays}; "
+               f"{final['pixel_accuracy']:.4f}, severe-error rate {final['severe_error_rate']:.5f}{rays_error}; "
                f"{result.checkpoint} ({result.wall_time_s / 60:.1f} min)")
 
 
