@@ -95,7 +95,11 @@ def inputs(tmp_path_factory) -> dict[str, str]:
     save_perception(short, model, {**header, "ray_angles_deg": metadata["ray_angles_deg"][:-1]})
     paths["short_cnn"] = str(short)
     tomls = {"seed": "seed = -5", "n_envs": "n_envs = 2.5", "hidden": "hidden_sizes = 64", "gamma": 'gamma = "x"',
-             "toml_hz": "[env]\ncontrol_hz = 0", "toml_fly": '[env]\naction = "fly"'}
+             "toml_hz": "[env]\ncontrol_hz = 0", "toml_fly": '[env]\naction = "fly"',
+             "epochs": "[sonarnet]\nepochs = 0", "rounds": "[segnet]\n[segnet.learned]\nrounds = 0",
+             "epochz": "[sonarnet]\nepochz = 8", "shard_rows": "shard_rows = 0", "sede": "[collect]\nsede = 0",
+             "agent_lr": "[agent]\nlearning_rate = -1e-4", "agent_lr_key": "[agent]\nlr = 1e-4",
+             "two_tables": "[sonarnet]\nepochs = 2\n[segnet]\nepochs = 2"}
     for name, text in tomls.items():
         (d / f"{name}.toml").write_text(text + "\n")
         paths[f"{name}_toml"] = str(d / f"{name}.toml")
@@ -189,6 +193,42 @@ CASES = [
     (["train-agent", "--config", "{toml_fly_toml}"], "{toml_fly_toml}", "env.action: must be one of"),
     (["train-agent", "--config", "{binary_toml}"], "{binary_toml}", "not valid TOML"),
     (["train-agent", "--config", "{dir}"], "{dir}", "is a directory"),
+    # recipes of collect, train-perception and train-coupled: a bad value or unknown key names the file and key
+    # path, a bad option its flag, with or without a recipe
+    (["train-perception", "--config", "{epochs_toml}"], "{epochs_toml}: sonarnet.epochs", "must be positive, not 0"),
+    (["train-perception", "--config", "{rounds_toml}"], "{rounds_toml}: segnet.learned.rounds", "must be positive"),
+    (["train-perception", "--config", "{epochz_toml}"], "{epochz_toml}: sonarnet.epochz", "unknown key; known keys"),
+    (["train-perception", "--config", "{two_tables_toml}"], "{two_tables_toml}", "holds one table"),
+    (["collect", "--config", "{shard_rows_toml}"], "{shard_rows_toml}: shard_rows", "must be positive, not 0"),
+    (["collect", "--config", "{sede_toml}"], "{sede_toml}: collect.sede", "unknown key"),
+    (["train-coupled", "--config", "{agent_lr_toml}"], "{agent_lr_toml}: agent.learning_rate", "must be at least 0"),
+    (["train-coupled", "--config", "{agent_lr_key_toml}"], "{agent_lr_key_toml}: agent.lr", "unknown key"),
+    (["train-coupled", "--config", "{dir}"], "{dir}", "is a directory, not a config file"),
+    (["train-perception", "--lr", "-1"], "--lr", "must be positive, not -1.0"),
+    (["train-perception", "--config", "pipelines/perception_gradient.toml", "--epochs", "0"], "--epochs",
+     "must be positive, not 0"),
+    (["train-perception", "--task", "segmentation", "--rounds", "0"], "--rounds", "must be positive, not 0"),
+    (["train-perception", "--task", "segmentation", "--loss", "hinge"], "--loss", "must be one of ce, wasserstein"),
+    (["train-perception", "--task", "bogus"], "--task", "must be one of rays, segmentation, joint"),
+    (["train-perception", "--weighting", "cubic"], "--weighting", "must be one of uniform"),
+    (["collect", "--shard-rows", "0"], "--shard-rows", "must be positive, not 0"),
+    (["collect", "--procedural-style", "flowing+curvy"], "--procedural-style", "give one or more of flowing"),
+    (["collect", "--config", "pipelines/collect.toml", "--train-frames", "-5"], "--train-frames",
+     "must be at least 0, not -5"),
+    (["train-coupled", "--envs", "0"], "--envs", "must be positive, not 0"),
+    (["train-coupled", "--config", "pipelines/coupled.toml", "--supervised-weight", "-1"], "--supervised-weight",
+     "must be at least 0"),
+    # options that only make sense together, from a recipe too
+    (["train-perception", "--config", "pipelines/segmenter_wasserstein.toml"],
+     "pipelines/segmenter_wasserstein.toml: segnet.loss wasserstein", "--ground-matrix FILE"),
+    (["train-perception", "--task", "segmentation", "--loss", "wasserstein"], "--loss wasserstein",
+     "--ground-matrix FILE"),
+    (["train-perception", "--config", "pipelines/segmenter_ce.toml", "--ground-matrix", "pipelines/ground_matrix.toml"],
+     "--ground-matrix", "the ce loss has no ground matrix"),
+    (["train-perception", "--config", "pipelines/perception_gradient.toml", "--loss", "ce", "--rounds", "2"],
+     "--loss, --rounds", "for segmenters only"),
+    (["train-perception", "--config", "pipelines/perception_gradient.toml", "--task", "joint"], "--task",
+     "joint trains a segnet model, and pipelines/perception_gradient.toml is a [sonarnet] recipe"),
     # perception data
     (["train-perception", "--data", "{data}", "--out", "{dir}/p"], "train-00000.npz",
      "'action_grad' has a NaN or infinite value in row 2"),

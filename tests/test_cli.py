@@ -173,6 +173,19 @@ def test_perception_commands_name_bad_inputs(tmp_path):
     assert "Traceback" not in result.output
 
 
+def test_train_perception_has_one_default_for_both_trainers():
+    """Its options take their defaults from the config they set, and its help states one: the ray
+    CNN's and the segmenter's must agree."""
+    from racing.cli.perception import TRAINING_OPTIONS
+    from racing.perception.segmentation.train import SegmenterTrainConfig
+    from racing.perception.sonarnet.train import PerceptionTrainConfig
+
+    shared = set(TRAINING_OPTIONS) - {"task"}
+    assert shared and all(getattr(PerceptionTrainConfig, k) == getattr(SegmenterTrainConfig, k) for k in shared)
+    result = runner.invoke(app, ["train-perception", "--help"], env={"COLUMNS": "400"})
+    assert "(default 10)" in result.output and "(default 0.001)" in result.output
+
+
 @pytest.mark.slow
 def test_train_coupled_smoke_checkpoints_both_sides(tmp_path):
     from racing.agents.policy import SonarAgent

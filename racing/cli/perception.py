@@ -166,23 +166,20 @@ def train_perception_command(
     options = given({"task": task, **overrides, **segmenter_overrides}, {**TRAINING_OPTIONS, **SEGMENTER_OPTIONS})
     with reported(options=options):
         config = training_config(recipe, task, overrides)
-        if isinstance(config, SegmenterTrainConfig):
+        rays = isinstance(config, PerceptionTrainConfig)
+        if not rays:  # then the segmenter's own keys, which a ray CNN's config has not
             config = training_config(recipe, task, {**overrides, **segmenter_overrides})
     segmenter_only = [option for key, option in options.items() if key in SEGMENTER_OPTIONS]
-    if ground_matrix is not None:
-        segmenter_only.append("--ground-matrix")
-    if isinstance(config, PerceptionTrainConfig):
-        if segmenter_only:
-            fail(f"{', '.join(segmenter_only)}: for segmenters only (--task segmentation or joint, or a [segnet] "
-                 "recipe)")
-    elif ground_matrix is None and config.loss == "wasserstein":
+    segmenter_only += ["--ground-matrix"] if ground_matrix is not None else []
+    if rays and segmenter_only:
+        fail(f"{', '.join(segmenter_only)}: for segmenters only (--task segmentation or joint, or a [segnet] recipe)")
+    if not rays and ground_matrix is None and config.loss == "wasserstein":
         loss_input = "--loss" if loss is not None else f"{recipe}: segnet.loss"
         fail(f"{loss_input} wasserstein: give the ground matrix D with --ground-matrix FILE (.toml or .json)")
-    elif ground_matrix is not None and config.loss == "ce":
+    if not rays and ground_matrix is not None and config.loss == "ce":
         fail("--ground-matrix: the ce loss has no ground matrix")
     with reported():
         ground = None if ground_matrix is None else load_ground_matrix(ground_matrix)
-    rays = isinstance(config, PerceptionTrainConfig)
     out = dir_out(out or Path(f"runs/perception-{config.weighting}" if rays
                               else f"runs/segmenter-{config.task}-{config.loss}"))
     checkpoint = out / "perception.safetensors"
