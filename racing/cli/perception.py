@@ -90,6 +90,7 @@ def collect(
     agent_path = agent or RAY_CNN_AGENT
     with reported(options=given(overrides, COLLECT_OPTIONS)):
         config = CollectConfig.from_toml(recipe, overrides)
+    with reported():
         teacher = SonarAgent.load(agent_path)
     info = {"path": str(agent_path), "num_timesteps": teacher.metadata.get("num_timesteps"),
             "seed": teacher.metadata.get("seed")}

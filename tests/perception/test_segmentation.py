@@ -195,9 +195,10 @@ def test_evaluate_perception_cli_writes_exactly_the_documented_keys(ce, tiny_dat
     (["--task", "segmentation", "--loss", "wasserstein", "--ground-matrix", "{bad}"],
      "error: {bad}: matrix[1][1] (road->road) is 0.5; a correct prediction must cost 0"),
     (["--task", "segmentation", "--loss", "wasserstein"], "error: --loss wasserstein: give the ground matrix D"),
-    (["--task", "segmentation", "--loss", "hinge"], "loss: must be one of ce, wasserstein, wasserstein-learned"),
-    (["--task", "pixels"], "task: must be one of segmentation, joint"),
-    (["--loss", "ce"], "error: --loss and --ground-matrix are for --task segmentation or joint"),
+    (["--task", "segmentation", "--loss", "hinge"],
+     "error: --loss: must be one of ce, wasserstein, wasserstein-learned"),
+    (["--task", "pixels"], "error: --task: must be one of rays, segmentation, joint, not 'pixels'"),
+    (["--loss", "ce"], "error: --loss: for segmenters only (--task segmentation or joint, or a [segnet] recipe)"),
     (["--task", "segmentation", "--ground-matrix", "{good}"], "error: --ground-matrix: the ce loss has no ground"),
 ])
 def test_bad_segmenter_options_fail_in_one_line(tmp_path, args, message):
