@@ -369,7 +369,7 @@ def _sure_to_fail(spec: TrackSpec, min_radius_m: float, max_length_m: float, exa
     ``benchmarks/track_pool.py identity`` checks the training pool's and the evaluation range's.
     """
     try:
-        xy, _, _ = geometry._validated_points(spec, spec.name)
+        xy = geometry._validated_points(spec, spec.name)[0]
         tck, _ = geometry._fit_spline(xy, spec.smoothing_m, spec.name)
     except TrackError:
         return True

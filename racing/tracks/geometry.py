@@ -1,12 +1,14 @@
 """From track data to track geometry: smoothing, resampling, edges, curvature and checks.
 
-A :class:`TrackSpec` is what a track file holds: a closed centre line and its widths.
+A :class:`TrackSpec` is what a track file holds: a closed centre line and its widths, and
+optionally the road's height and banking at each point (a track in three dimensions).
 :func:`build_track` smooths it with a periodic cubic spline, resamples it at an even arc-length
 spacing and derives everything the simulator needs (a :class:`Track`). It rejects, with a
 :class:`TrackError` naming the source, every input that would make a broken world: too few
 points, NaN or inf, points far from the origin, widths outside 1-50 m, a loop that does not
 close, edges that fold over in a turn too tight for its width, a centre line that crosses
-itself, or sections that overlap.
+itself (unless one pass is a bridge over the other), sections that overlap, a grade steeper than
+:data:`MAX_GRADE` or banking beyond :data:`MAX_BANK_DEG`.
 """
 
 from __future__ import annotations
@@ -38,6 +40,14 @@ MAX_WIDTH_M = 50.0
 """Each side's width, centre line to road edge: the car (1.9 m wide) fits, and the world stays bounded."""
 MAX_CLOSING_GAP_RATIO = 3.0
 """A loop closes when its last point is at most this many median spacings from the first."""
+MAX_HEIGHT_M = 1_000.0
+"""Heights stay within this of zero."""
+MAX_GRADE = 0.25
+"""The steepest rise or fall between two points, as a fraction of the distance (25%)."""
+MAX_BANK_DEG = 30.0
+BRIDGE_CLEARANCE_M = 4.5
+"""Where the centre line crosses itself, the two passes are at least this far apart in height: the
+sonar's edge walls reach 1 m below and 3 m above their own road, and must not meet the other's."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +61,8 @@ class TrackSpec:
     width_left_m: np.ndarray  # (N,) from the centre line to the left road edge
     width_right_m: np.ndarray  # (N,) from the centre line to the right road edge
     smoothing_m: float = 0.0  # RMS distance the spline may pass from the points; 0 interpolates
+    z_m: np.ndarray | None = None  # (N,) height of the centre line; None: flat (z = 0)
+    bank_deg: np.ndarray | None = None  # (N,) or a scalar, positive raises the left edge; None: level
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,7 +70,9 @@ class Track:
     """A track resampled every :data:`RESOLUTION_M` metres along its smoothed centre line.
 
     Index 0 is the start line; points run in the driving direction. ``normal`` points left.
-    ``curvature`` is signed, positive in a left turn (1/m).
+    ``curvature`` is signed, positive in a left turn (1/m). Lengths and arc positions are measured
+    in plan (seen from above), as TORCS measures them. A flat track has ``z_m``, ``bank_rad`` and
+    ``grade`` None, and every flat track takes the code paths it took before tracks had heights.
     """
 
     name: str
@@ -75,10 +89,25 @@ class Track:
     length_m: float
     spec: TrackSpec = field(repr=False)
     u: np.ndarray = field(repr=False)  # (n,) spline parameter of each point
+    z_m: np.ndarray | None = field(default=None, repr=False)  # (n,) centre-line height
+    bank_rad: np.ndarray | None = field(default=None, repr=False)  # (n,) positive: the left edge higher
+    grade: np.ndarray | None = field(default=None, repr=False)  # (n,) dz/ds along the centre line
 
     @property
     def n_points(self) -> int:
         return len(self.s_m)
+
+    @property
+    def elevated(self) -> bool:
+        """Whether the track has heights or banking (a flat track has neither)."""
+        return self.z_m is not None
+
+    def climb_m(self) -> float:
+        """The total height gained over a lap (0 on a flat track)."""
+        if self.z_m is None:
+            return 0.0
+        rise = np.diff(np.append(self.z_m, self.z_m[0]))
+        return float(rise[rise > 0].sum())
 
     @property
     def direction(self) -> str:
@@ -135,7 +164,7 @@ def fit_widths_to_turns(spec: TrackSpec, source: str | Path, margin: float = 0.8
 
 
 def _derive(spec: TrackSpec, source) -> tuple[Track, np.ndarray]:
-    xy, wl, wr = _validated_points(spec, source)
+    xy, wl, wr, z, bank = _validated_points(spec, source)
     tck, u_points = _fit_spline(xy, spec.smoothing_m, source)
     length = _spline_length(tck)
     n = max(int(round(length / RESOLUTION_M)), 8)
@@ -170,10 +199,16 @@ def _derive(spec: TrackSpec, source) -> tuple[Track, np.ndarray]:
         spec=spec,
         u=u,
     )
+    if z is not None:
+        z_n = _periodic_interp(u, u_points, z)
+        ahead, behind = np.roll(z_n, -1) - z_n, z_n - np.roll(z_n, 1)
+        track = replace(track, z_m=z_n, bank_rad=np.radians(_periodic_interp(u, u_points, bank)),
+                        grade=(ahead / seg + behind / np.roll(seg, 1)) / 2.0)
     return track, u_points
 
 
-def _validated_points(spec: TrackSpec, source) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _validated_points(spec: TrackSpec, source):
+    """The distinct points of ``spec``: x, y, widths, and heights and banking (None when flat)."""
     if spec.split not in SPLITS:
         raise TrackError(source, f"split must be one of {', '.join(SPLITS)}, not {spec.split!r}")
     if not spec.name:
@@ -186,7 +221,11 @@ def _validated_points(spec: TrackSpec, source) -> tuple[np.ndarray, np.ndarray, 
         raise TrackError(source, f"a track needs at least {MIN_POINTS} distinct points, this one has {n}")
     wl = np.broadcast_to(np.asarray(spec.width_left_m, dtype=float), (n,)).copy()
     wr = np.broadcast_to(np.asarray(spec.width_right_m, dtype=float), (n,)).copy()
-    for label, values in (("centre line", xy), ("left width", wl), ("right width", wr)):
+    elevated = spec.z_m is not None or spec.bank_deg is not None
+    z = np.broadcast_to(np.asarray(0.0 if spec.z_m is None else spec.z_m, dtype=float), (n,)).copy()
+    bank = np.broadcast_to(np.asarray(0.0 if spec.bank_deg is None else spec.bank_deg, dtype=float), (n,)).copy()
+    for label, values in (("centre line", xy), ("left width", wl), ("right width", wr), ("z_m", z),
+                          ("bank_deg", bank)):
         bad = ~np.isfinite(values)
         if bad.any():
             row = int(np.argwhere(bad)[0][0])
@@ -202,13 +241,22 @@ def _validated_points(spec: TrackSpec, source) -> tuple[np.ndarray, np.ndarray, 
             row = int(np.argmax(bad))
             raise TrackError(source, f"the {label} must be {MIN_WIDTH_M:g} to {MAX_WIDTH_M:g} m, "
                                      f"but is {values[row]:g} m at point {row}")
+    high = np.abs(z) > MAX_HEIGHT_M
+    if high.any():
+        row = int(np.argmax(high))
+        raise TrackError(source, f"z_m[{row}] is {z[row]:g} m; heights must be within ±{MAX_HEIGHT_M:.0f} m")
+    steep = np.abs(bank) > MAX_BANK_DEG
+    if steep.any():
+        row = int(np.argmax(steep))
+        raise TrackError(source, f"bank_deg[{row}] is {bank[row]:g} degrees; banking must be within "
+                                 f"±{MAX_BANK_DEG:g} degrees")
     if not (np.isfinite(spec.smoothing_m) and spec.smoothing_m >= 0):
         raise TrackError(source, f"smoothing_m must be a finite number >= 0, not {spec.smoothing_m!r}")
     step = np.linalg.norm(np.diff(xy, axis=0), axis=1)
     keep = np.concatenate([[True], step > 1e-6])
-    xy, wl, wr = xy[keep], wl[keep], wr[keep]
+    xy, wl, wr, z, bank = xy[keep], wl[keep], wr[keep], z[keep], bank[keep]
     if len(xy) > 1 and np.linalg.norm(xy[-1] - xy[0]) <= 1e-6:
-        xy, wl, wr = xy[:-1], wl[:-1], wr[:-1]
+        xy, wl, wr, z, bank = xy[:-1], wl[:-1], wr[:-1], z[:-1], bank[:-1]
     if len(xy) < MIN_POINTS:
         raise TrackError(source, f"a track needs at least {MIN_POINTS} distinct points, this one has {len(xy)}")
     spacing = np.linalg.norm(np.diff(xy, axis=0), axis=1)
@@ -225,7 +273,15 @@ def _validated_points(spec: TrackSpec, source) -> tuple[np.ndarray, np.ndarray, 
             f"the loop does not close: its last point is {gap:.1f} m from its first, "
             f"while points are {median:.1f} m apart (median)",
         )
-    return xy, wl, wr
+    if not elevated:
+        return xy, wl, wr, None, None
+    run = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
+    grade = np.abs(np.roll(z, -1) - z) / run
+    if grade.max() > MAX_GRADE:
+        k = int(np.argmax(grade))
+        raise TrackError(source, f"z_m: the grade from point {k} to point {(k + 1) % len(xy)} is "
+                                 f"{grade[k]:.0%}; at most {MAX_GRADE:.0%} is drivable")
+    return xy, wl, wr, z, bank
 
 
 def _fit_spline(xy: np.ndarray, smoothing_m: float, source):
@@ -275,27 +331,39 @@ def _segment_crossings(starts: np.ndarray, ends: np.ndarray, skip_pair) -> list[
     hit = (np.abs(denom) > 1e-12) & (a > 0) & (a < 1) & (b > 0) & (b < 1)
     found = []
     for k in np.flatnonzero(hit):
-        if not skip_pair(int(i[k]), int(j[k])):
+        if not skip_pair(int(i[k]), int(j[k]), float(a[k]), float(b[k])):
             found.append((int(i[k]), int(j[k]), p[k] + a[k] * r[k]))
     return found
+
+
+def _bridged(track: Track, i: int, j: int, a: float, b: float) -> bool:
+    """Whether segment ``i`` (at fraction ``a``) passes over or under segment ``j`` (at ``b``)
+    with at least :data:`BRIDGE_CLEARANCE_M` between them."""
+    if track.z_m is None:
+        return False
+    n = track.n_points
+    z = track.z_m
+    zi = z[i % n] + a * (z[(i + 1) % n] - z[i % n])
+    zj = z[j % n] + b * (z[(j + 1) % n] - z[j % n])
+    return abs(zi - zj) >= BRIDGE_CLEARANCE_M
 
 
 def _check_centre_line_simple(track: Track, source) -> None:
     n = track.n_points
     starts, ends = track.xy_m, np.roll(track.xy_m, -1, axis=0)
 
-    def adjacent(i: int, j: int) -> bool:
-        return min((i - j) % n, (j - i) % n) <= 1
+    def allowed(i: int, j: int, a: float, b: float) -> bool:
+        return min((i - j) % n, (j - i) % n) <= 1 or _bridged(track, i, j, a, b)
 
-    crossings = _segment_crossings(starts, ends, adjacent)
+    crossings = _segment_crossings(starts, ends, allowed)
     if crossings:
         i, j, point = crossings[0]
-        raise TrackError(
-            source,
-            f"the centre line crosses itself at ({point[0]:.0f}, {point[1]:.0f}) m, "
-            f"{track.s_m[i]:.0f} m and {track.s_m[j]:.0f} m from the start; "
-            "a flat world cannot hold a figure-eight",
-        )
+        where = (f"the centre line crosses itself at ({point[0]:.0f}, {point[1]:.0f}) m, "
+                 f"{track.s_m[i]:.0f} m and {track.s_m[j]:.0f} m from the start; ")
+        if track.z_m is None:
+            raise TrackError(source, where + "a flat world cannot hold a figure-eight")
+        raise TrackError(source, where + f"a bridge needs its passes at least {BRIDGE_CLEARANCE_M:g} m apart "
+                                         "in height (z_m)")
 
 
 def _check_edges_do_not_fold(track: Track, source) -> None:
@@ -317,13 +385,15 @@ def _check_sections_do_not_overlap(track: Track, source) -> None:
     starts = np.vstack([left, right])
     ends = np.vstack([np.roll(left, -1, axis=0), np.roll(right, -1, axis=0)])
 
-    def adjacent(i: int, j: int) -> bool:
+    def allowed(i: int, j: int, a: float, b: float) -> bool:
+        if _bridged(track, i, j, a, b):
+            return True
         if (i < n) != (j < n):
             return False
         i, j = i % n, j % n
         return min((i - j) % n, (j - i) % n) <= 1
 
-    crossings = _segment_crossings(starts, ends, adjacent)
+    crossings = _segment_crossings(starts, ends, allowed)
     if crossings:
         i, _, point = crossings[0]
         raise TrackError(

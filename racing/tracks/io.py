@@ -16,6 +16,13 @@ Track file format, version 1 (JSON, UTF-8)::
 
 Widths run from the centre line to the road edges. The loop closes from the last point back to
 the first; repeating the first point at the end is allowed.
+
+Version 2 adds two optional keys, for a track in three dimensions (``docs/tracks.md``)::
+
+      "z_m": [z, ...],                    # height of each centre-line point, metres
+      "bank_deg": 0.0                     # a number, or one per point; positive raises the left edge
+
+A version 1 file is flat; a version 2 file without either key is flat too.
 """
 
 from __future__ import annotations
@@ -33,7 +40,9 @@ from racing.tracks.geometry import Track, TrackSpec, build_track
 from racing.tracks.torcs import read_torcs_track
 
 FORMAT_NAME = "racing-track"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+FLAT_FORMAT_VERSION = 1
+"""The version a flat track is written in, so that files written before heights stay as they were."""
 CSV_HEADER = "# x_m,y_m,w_tr_right_m,w_tr_left_m"
 IMPORT_SMOOTHING_M = 0.25
 """Spline smoothing for imported GPS centre lines, in metres RMS."""
@@ -71,13 +80,18 @@ def spec_from_dict(data: object, source: str | Path) -> TrackSpec:
         raise TrackError(source, "a track file must hold a JSON object")
     if data.get("format") != FORMAT_NAME:
         raise TrackError(source, f'"format" must be "{FORMAT_NAME}", not {data.get("format")!r}')
-    if data.get("version") != FORMAT_VERSION:
-        raise TrackError(source, f"unsupported format version {data.get('version')!r}; this version reads {FORMAT_VERSION}")
+    version = data.get("version")
+    if isinstance(version, bool) or version not in (FLAT_FORMAT_VERSION, FORMAT_VERSION):
+        raise TrackError(source, f"unsupported format version {version!r}; this version reads "
+                                 f"{FLAT_FORMAT_VERSION} and {FORMAT_VERSION}")
     for key in ("name", "split", "provenance", "centerline_m", "width_left_m", "width_right_m"):
         if key not in data:
             raise TrackError(source, f'the key "{key}" is missing')
+    heights = {"z_m", "bank_deg"} & set(data)
+    if heights and version == FLAT_FORMAT_VERSION:
+        raise TrackError(source, f'"{sorted(heights)[0]}" needs "version": {FORMAT_VERSION}; version 1 tracks are flat')
     unknown = set(data) - {"format", "version", "name", "split", "provenance", "smoothing_m",
-                           "centerline_m", "width_left_m", "width_right_m"}
+                           "centerline_m", "width_left_m", "width_right_m", "z_m", "bank_deg"}
     if unknown:
         raise TrackError(source, f"unknown keys: {', '.join(sorted(unknown))}")
     for key in ("name", "split", "provenance"):
@@ -92,25 +106,33 @@ def spec_from_dict(data: object, source: str | Path) -> TrackSpec:
             raise TrackError(source, f"centerline_m[{row}] must be an [x, y] pair, not {point!r}")
         for col, value in enumerate(point):
             xy[row, col] = _number(value, f"centerline_m[{row}][{col}]", source)
-    widths = {}
-    for key in ("width_left_m", "width_right_m"):
-        value = data[key]
-        if isinstance(value, list):
-            if len(value) != len(points):
-                raise TrackError(source, f'"{key}" has {len(value)} values for {len(points)} points')
-            widths[key] = np.array([_number(v, f"{key}[{i}]", source) for i, v in enumerate(value)])
-        else:
-            widths[key] = np.array(_number(value, key, source))
+    per_point = {key: _per_point(data[key], key, len(points), source)
+                 for key in ("width_left_m", "width_right_m", "bank_deg") if key in data}
+    if "z_m" in data:
+        if not isinstance(data["z_m"], list):
+            raise TrackError(source, '"z_m" must be a list of heights, one per point')
+        per_point["z_m"] = _per_point(data["z_m"], "z_m", len(points), source)
     smoothing = _number(data.get("smoothing_m", 0.0), "smoothing_m", source)
     return TrackSpec(
         name=data["name"],
         split=data["split"],
         provenance=data["provenance"],
         centerline_m=xy,
-        width_left_m=widths["width_left_m"],
-        width_right_m=widths["width_right_m"],
+        width_left_m=per_point["width_left_m"],
+        width_right_m=per_point["width_right_m"],
         smoothing_m=smoothing,
+        z_m=per_point.get("z_m"),
+        bank_deg=per_point.get("bank_deg"),
     )
+
+
+def _per_point(value: object, key: str, n_points: int, source) -> np.ndarray:
+    """A number, or a list of one number per point."""
+    if isinstance(value, list):
+        if len(value) != n_points:
+            raise TrackError(source, f'"{key}" has {len(value)} values for {n_points} points')
+        return np.array([_number(v, f"{key}[{i}]", source) for i, v in enumerate(value)])
+    return np.array(_number(value, key, source))
 
 
 def _number(value: object, where: str, source) -> float:
@@ -126,23 +148,29 @@ def _number(value: object, where: str, source) -> float:
 
 
 def spec_to_dict(spec: TrackSpec) -> dict:
-    def widths(values: np.ndarray):
+    def per_point(values: np.ndarray):
         values = np.asarray(values, dtype=float)
         if values.ndim == 0 or np.all(values == values.flat[0]):
             return round(float(values.flat[0]), 4)
         return [round(float(v), 4) for v in values]
 
-    return {
+    elevated = spec.z_m is not None or spec.bank_deg is not None
+    data = {
         "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
+        "version": FORMAT_VERSION if elevated else FLAT_FORMAT_VERSION,
         "name": spec.name,
         "split": spec.split,
         "provenance": spec.provenance,
         "smoothing_m": spec.smoothing_m,
-        "width_left_m": widths(spec.width_left_m),
-        "width_right_m": widths(spec.width_right_m),
-        "centerline_m": [[round(float(x), 4), round(float(y), 4)] for x, y in spec.centerline_m],
+        "width_left_m": per_point(spec.width_left_m),
+        "width_right_m": per_point(spec.width_right_m),
     }
+    if spec.z_m is not None:
+        data["z_m"] = [round(float(z), 4) for z in spec.z_m]
+    if spec.bank_deg is not None:
+        data["bank_deg"] = per_point(spec.bank_deg)
+    data["centerline_m"] = [[round(float(x), 4), round(float(y), 4)] for x, y in spec.centerline_m]
+    return data
 
 
 def write_track_spec(spec: TrackSpec, path: str | Path) -> None:
