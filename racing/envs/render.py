@@ -9,7 +9,7 @@ import numpy as np
 import pybullet
 
 from racing.sim.car import CarParams
-from racing.sim.sensors import GRASS_RGB, Sonar, ground_rows
+from racing.sim.sensors import GRASS_RGB, RoadSurface, Sonar, ground_rows
 from racing.sim.world import TrackWorld
 
 WIDTH_PX = 480
@@ -44,15 +44,26 @@ class ChaseRenderer:
         self.projection = client.computeProjectionMatrixFOV(FOV_DEG, WIDTH_PX / HEIGHT_PX, 0.5, 600.0)
         self._ground = ground_rows(HEIGHT_PX, FOV_DEG, PITCH_DEG)[:, 0]
 
-    def render(self, x: float, y: float, yaw: float, rays: list[float], camera_frame: np.ndarray | None) -> np.ndarray:
+    def render(self, x: float, y: float, yaw: float, rays: list[float], camera_frame: np.ndarray | None,
+               surface: RoadSurface | None = None) -> np.ndarray:
+        """The chase view; on a track with heights ``surface`` is the road under the car, which
+        the car's body sits and tilts on and the view follows in height (it stays level)."""
         client = self.world.client
         fx, fy = math.cos(yaw), math.sin(yaw)
-        eye = (x - CHASE_BEHIND_M * fx, y - CHASE_BEHIND_M * fy, CHASE_HEIGHT_M)
+        ground_z = 0.0 if surface is None else surface.z_m
+        eye = (x - CHASE_BEHIND_M * fx, y - CHASE_BEHIND_M * fy, CHASE_HEIGHT_M + ground_z)
         pitch = math.radians(PITCH_DEG)
         target = (eye[0] + fx * math.cos(pitch), eye[1] + fy * math.cos(pitch), eye[2] + math.sin(pitch))
         view = client.computeViewMatrix(eye, target, (0.0, 0.0, 1.0))
         self.world.show_chunks_near(eye[0], eye[1], fx, fy, VIEW_M)
-        client.resetBasePositionAndOrientation(self.car_body, (x, y, 0.6), pybullet.getQuaternionFromEuler((0, 0, yaw)))
+        if surface is None:
+            client.resetBasePositionAndOrientation(self.car_body, (x, y, 0.6),
+                                                   pybullet.getQuaternionFromEuler((0, 0, yaw)))
+        else:
+            forward, left, up = surface.frame(yaw)
+            tilt = (math.atan2(left[2], math.hypot(left[0], left[1])), -math.asin(forward[2]), yaw)
+            centre = (x + 0.6 * up[0], y + 0.6 * up[1], ground_z + 0.6 * up[2])
+            client.resetBasePositionAndOrientation(self.car_body, centre, pybullet.getQuaternionFromEuler(tilt))
         client.changeVisualShape(self.car_body, -1, rgbaColor=CAR_RGBA)
         _, _, rgba, _, seg = client.getCameraImage(WIDTH_PX, HEIGHT_PX, view, self.projection,
                                                    renderer=pybullet.ER_TINY_RENDERER, shadow=0)
@@ -62,25 +73,32 @@ class ChaseRenderer:
         empty = seg < 0
         image[self._ground[:, None] & empty] = GRASS_RGB
         image[~self._ground[:, None] & empty] = SKY_RGB
-        self._draw_rays(image, view, x, y, yaw, rays)
+        self._draw_rays(image, view, x, y, yaw, rays, surface)
         if camera_frame is not None:
             inset = cv2.resize(camera_frame, (128, 128), interpolation=cv2.INTER_NEAREST)
             image[8:136, WIDTH_PX - 136:WIDTH_PX - 8] = inset[..., None]
             cv2.rectangle(image, (WIDTH_PX - 137, 7), (WIDTH_PX - 8, 136), (255, 255, 255), 1)
         return image
 
-    def _draw_rays(self, image: np.ndarray, view, x: float, y: float, yaw: float, rays: list[float]) -> None:
+    def _draw_rays(self, image: np.ndarray, view, x: float, y: float, yaw: float, rays: list[float],
+                   surface: RoadSurface | None) -> None:
         if not rays:
             return
         view_m = np.asarray(view).reshape(4, 4).T
         proj_m = np.asarray(self.projection).reshape(4, 4).T
         reach = self.sonar.max_range_m
-        z = self.sonar.height_m
+        z = self.sonar.height_m + (0.0 if surface is None else surface.z_m)
         points = [(x, y, z)]
         for angle, reading in zip(self.sonar.angles_deg, rays):
             a = yaw + math.radians(angle)
             d = reach * float(reading)
-            points.append((x + d * math.cos(a), y + d * math.sin(a), z))
+            u, v = math.cos(a), math.sin(a)
+            if surface is None:
+                points.append((x + d * u, y + d * v, z))
+            else:  # along the road's plane, as the rays were cast
+                rise = surface.gradient_x * u + surface.gradient_y * v
+                run = d / math.sqrt(1.0 + rise * rise)
+                points.append((x + run * u, y + run * v, z + run * rise))
         homo = np.column_stack([np.array(points), np.ones(len(points))])
         clip = (proj_m @ view_m @ homo.T).T
         ok = clip[:, 3] > 1e-6

@@ -285,7 +285,9 @@ class TrackEnv(gym.Env):
         steer, throttle, brake = self._controls(action)
         c = self.config
         # simulate
-        self.car.advance(steer, throttle, brake, self._substeps)
+        surface = self._locator.surface()  # None on a flat track
+        self.car.advance(steer, throttle, brake, self._substeps,
+                         None if surface is None else (surface.gradient_x, surface.gradient_y))
         self._time_s += self._dt
         s = self.car.state
         pose = self._locator.locate(s.x, s.y, s.yaw)
@@ -345,8 +347,9 @@ class TrackEnv(gym.Env):
         s = self.car.state
         segmentation = None
         frame = None
+        surface = self._locator.surface()
         if self.observation_mode != "camera":
-            rays = self._sonar.read(s.x, s.y, s.yaw)
+            rays = self._sonar.read(s.x, s.y, s.yaw, surface)
             if self.config.sensor_noise_std > 0.0:
                 rays = list(np.asarray(rays) + self.np_random.normal(0.0, self.config.sensor_noise_std, len(rays)))
             self._last_rays = rays
@@ -356,7 +359,7 @@ class TrackEnv(gym.Env):
                 values += [self._pose.angle_rad / math.pi, self._pose.track_pos]
             sonar = np.clip(np.array(values, dtype=np.float32), self._sonar_low, self._sonar_high)
         if self._uses_camera:
-            gray, segmentation = self._camera.capture(s.x, s.y, s.yaw)
+            gray, segmentation = self._camera.capture(s.x, s.y, s.yaw, surface)
             frame = gray[None]
             self._last_frame = gray
         if self.observation_mode == "sonar":
@@ -398,7 +401,7 @@ class TrackEnv(gym.Env):
         if self._renderer is None:
             self._renderer = ChaseRenderer(self._world, self.config.car, self._sonar)
         s = self.car.state
-        return self._renderer.render(s.x, s.y, s.yaw, self._last_rays, self._last_frame)
+        return self._renderer.render(s.x, s.y, s.yaw, self._last_rays, self._last_frame, self._locator.surface())
 
     def close(self) -> None:
         if self._client is not None:

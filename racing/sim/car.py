@@ -17,6 +17,11 @@ and yaw rate ``r`` (rad/s, anticlockwise positive).
 - Below ``kinematic_below_mps`` the slip angles are ill-conditioned, so the lateral state blends
   into the kinematic bicycle model (no slip) until ``dynamic_above_mps``.
 
+- On a road with heights, gravity's component along the road's plane pulls the car: ``-g *
+  sin(theta)`` along the steepest descent, split into the body's longitudinal (the grade) and
+  lateral (the banking) axes. The tyres' loads stay those of level ground (at 25% grade and 30°
+  banking the load is 3-13% less; the model ignores it).
+
 There is no reverse gear: braking stops the car and holds it. Integration is semi-implicit
 Euler at ``physics_hz``; the env calls :meth:`Car.advance` once per control step.
 """
@@ -102,8 +107,12 @@ class Car:
     def speed(self) -> float:
         return math.hypot(self.state.vx, self.state.vy)
 
-    def advance(self, steer: float, throttle: float, brake: float, substeps: int) -> None:
-        """Integrate ``substeps`` physics steps with the controls held (each in its range)."""
+    def advance(self, steer: float, throttle: float, brake: float, substeps: int,
+                gradient: tuple[float, float] | None = None) -> None:
+        """Integrate ``substeps`` physics steps with the controls held (each in its range).
+
+        ``gradient`` is the road plane's slope (dz/dx, dz/dy, world frame) under the car, held
+        over the steps; None on level ground, where the steps are exactly those of a flat world."""
         p = self.params
         dt = self.dt
         m = p.mass_kg
@@ -121,6 +130,9 @@ class Car:
         blend_span = p.dynamic_above_mps - blend_lo
         s = self.state
         x, y, yaw, vx, vy, r = s.x, s.y, s.yaw, s.vx, s.vy, s.r
+        if gradient is not None:  # gravity along the plane: -g sin(theta) down the steepest descent
+            pull = -GRAVITY_MPS2 / math.sqrt(1.0 + gradient[0] ** 2 + gradient[1] ** 2)
+            pull_x, pull_y = pull * gradient[0], pull * gradient[1]
         for _ in range(substeps):
             drive = throttle * min(p.max_drive_force_n, p.max_power_w / max(vx, 1.0))
             moving = 1.0 if vx > 0.05 else vx / 0.05
@@ -139,6 +151,11 @@ class Car:
             fy_rear = -grip_rear * math.tanh(stiffness * alpha_rear / grip_rear)
             ax = (fx_rear + fx_front * cos_d - fy_front * sin_d - resist) / m + vy * r
             ay = (fy_front * cos_d + fx_front * sin_d + fy_rear) / m - vx * r
+            if gradient is not None:
+                cos_y = math.cos(yaw)
+                sin_y = math.sin(yaw)
+                ax += pull_x * cos_y + pull_y * sin_y
+                ay += pull_y * cos_y - pull_x * sin_y
             r_dot = (lf * (fy_front * cos_d + fx_front * sin_d) - lr * fy_rear) / iz
             vx_new = vx + ax * dt
             if vx_new < 0.0 and vx >= 0.0:

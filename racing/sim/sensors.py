@@ -56,14 +56,34 @@ class Sonar:
         self._cos = [math.cos(a) for a in rad]
         self._sin = [math.sin(a) for a in rad]
 
-    def read(self, x: float, y: float, yaw: float) -> list[float]:
+    def read(self, x: float, y: float, yaw: float, surface: RoadSurface | None = None) -> list[float]:
+        """The rays from the car at (x, y) heading ``yaw``; on a track with heights, ``surface`` is
+        the road under the car (:meth:`TrackLocator.surface`), and the rays are cast in its plane."""
         c, s = math.cos(yaw), math.sin(yaw)
-        z = self.height_m
         reach = self.max_range_m
+        if surface is not None:
+            return self._read_on(x, y, c, s, surface)
+        z = self.height_m
         origin = (x, y, z)
         starts = [origin] * len(self._cos)
         ends = [(x + reach * (c * ca - s * sa), y + reach * (s * ca + c * sa), z)
                 for ca, sa in zip(self._cos, self._sin)]
+        hits = self.world.client.rayTestBatch(starts, ends, numThreads=1, collisionFilterMask=EDGE_GROUP)
+        return [hit[2] for hit in hits]
+
+    def _read_on(self, x: float, y: float, c: float, s: float, surface: RoadSurface) -> list[float]:
+        """Rays in the road's plane, ``height_m`` above it: a ray at plan direction (u, v) climbs
+        the plane's gradient times its run, and is ``max_range_m`` long along the plane."""
+        gx, gy = surface.gradient_x, surface.gradient_y
+        z = surface.z_m + self.height_m
+        origin = (x, y, z)
+        starts = [origin] * len(self._cos)
+        ends = []
+        for ca, sa in zip(self._cos, self._sin):
+            u, v = c * ca - s * sa, s * ca + c * sa
+            rise = gx * u + gy * v
+            run = self.max_range_m / math.sqrt(1.0 + rise * rise)
+            ends.append((x + run * u, y + run * v, z + run * rise))
         hits = self.world.client.rayTestBatch(starts, ends, numThreads=1, collisionFilterMask=EDGE_GROUP)
         return [hit[2] for hit in hits]
 
@@ -81,15 +101,41 @@ class TrackPose:
     right_edge_m: float
 
 
+@dataclass(frozen=True)
+class RoadSurface:
+    """The road under the car on a track with heights: its height there and its plane's slope."""
+
+    z_m: float
+    gradient_x: float  # dz/dx of the road's plane, world frame
+    gradient_y: float  # dz/dy
+
+    def frame(self, yaw: float) -> tuple[tuple[float, float, float], ...]:
+        """Unit vectors forward, left and up of a car heading ``yaw`` on this plane (world frame)."""
+        fx, fy = math.cos(yaw), math.sin(yaw)
+        forward = _unit((fx, fy, self.gradient_x * fx + self.gradient_y * fy))
+        left = _unit((-fy, fx, -self.gradient_x * fy + self.gradient_y * fx))
+        up = _unit((forward[1] * left[2] - forward[2] * left[1], forward[2] * left[0] - forward[0] * left[2],
+                    forward[0] * left[1] - forward[1] * left[0]))
+        return forward, left, up
+
+
+def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    norm = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return v[0] / norm, v[1] / norm, v[2] / norm
+
+
 MAX_WALK_SEGMENTS = 64
 
 
 def _locator_tables(track: Track, drivable_left_m: np.ndarray, drivable_right_m: np.ndarray) -> tuple:
     nxt = np.roll(track.xy_m, -1, axis=0) - track.xy_m
+    heights = None
+    if track.elevated:
+        heights = (track.z_m.tolist(), track.grade.tolist(), np.tan(track.bank_rad).tolist())
     return (track.n_points, track.length_m, track.xy_m[:, 0].tolist(), track.xy_m[:, 1].tolist(),
             np.linalg.norm(nxt, axis=1).tolist(), (nxt[:, 0] / np.linalg.norm(nxt, axis=1)).tolist(),
             (nxt[:, 1] / np.linalg.norm(nxt, axis=1)).tolist(), track.s_m.tolist(), drivable_left_m.tolist(),
-            drivable_right_m.tolist(), np.arctan2(nxt[:, 1], nxt[:, 0]).tolist())
+            drivable_right_m.tolist(), np.arctan2(nxt[:, 1], nxt[:, 0]).tolist(), heights)
 
 
 _LOCATOR_TABLES: weakref.WeakKeyDictionary[TrackWorld, tuple] = weakref.WeakKeyDictionary()
@@ -99,7 +145,9 @@ class TrackLocator:
     """Projects the car onto the centre line, walking from the last match so it stays local.
 
     Walking one segment at a time means the match cannot jump to a nearby section of the track
-    (a hairpin's other leg): progress follows the road, not the straight line the car takes.
+    (a hairpin's other leg, or the other pass of a figure-eight at its bridge): progress follows
+    the road, not the straight line the car takes, and the pass the car is on is the one it came
+    along, never merely the nearest.
     """
 
     def __init__(self, track: Track, drivable_left_m: np.ndarray, drivable_right_m: np.ndarray) -> None:
@@ -120,9 +168,11 @@ class TrackLocator:
 
     def _use(self, tables: tuple) -> None:
         (self.n, self.length_m, self._x, self._y, self._seg_len, self._dx, self._dy, self._s, self._left,
-         self._right, self._heading) = tables
+         self._right, self._heading, self._heights) = tables
         self.index = 0
         self.arc_m = 0.0
+        self._frac = 0.0
+        self._lateral = 0.0
 
     def _along(self, i: int, x: float, y: float) -> float:
         return (x - self._x[i]) * self._dx[i] + (y - self._y[i]) * self._dy[i]
@@ -164,6 +214,8 @@ class TrackLocator:
         self.arc_m = arc
         self.index = i
         frac = t / self._seg_len[i]
+        self._frac = frac
+        self._lateral = lateral
         k = (i + 1) % n
         left = self._left[i] + frac * (self._left[k] - self._left[i])
         right = self._right[i] + frac * (self._right[k] - self._right[i])
@@ -171,6 +223,21 @@ class TrackLocator:
         angle = yaw - self._heading[i]
         angle = (angle + math.pi) % (2.0 * math.pi) - math.pi
         return TrackPose(progress, lateral, track_pos, angle, i, left, right)
+
+    def surface(self) -> RoadSurface | None:
+        """The road under the last match (None on a flat track): the centre line's height and
+        banking interpolated along its segment, the height tilted by the banking at the car's
+        offset, and the plane's gradient of grade along the track and banking across it."""
+        if self._heights is None:
+            return None
+        z, grade, tilt = self._heights
+        i, f = self.index, self._frac
+        k = (i + 1) % self.n
+        grade_here = grade[i] + f * (grade[k] - grade[i])
+        tilt_here = tilt[i] + f * (tilt[k] - tilt[i])
+        dx, dy = self._dx[i], self._dy[i]
+        return RoadSurface(z[i] + f * (z[k] - z[i]) + self._lateral * tilt_here,
+                           grade_here * dx - tilt_here * dy, grade_here * dy + tilt_here * dx)
 
 
 @dataclass(frozen=True)
@@ -225,25 +292,55 @@ class Camera:
         self.ground_rows = ground_rows(c.height_px, c.fov_deg, c.pitch_deg)
         self.grass_gray = int(cv2.cvtColor(np.array([[GRASS_RGB]], dtype=np.uint8), cv2.COLOR_RGB2GRAY)[0, 0])
 
-    def view_matrix(self, x: float, y: float, yaw: float):
+    def view_matrix(self, x: float, y: float, yaw: float, surface: RoadSurface | None = None):
+        """The camera's view from the car; on a track with heights it sits on the road's plane
+        under the car (``surface``), pitched and rolled with it."""
         c = self.config
+        if surface is not None:
+            eye, forward, up = self._pose_on(x, y, yaw, surface)
+            target = tuple(e + f for e, f in zip(eye, forward))
+            return self.world.client.computeViewMatrix(eye, target, up)
         fx, fy = math.cos(yaw), math.sin(yaw)
         eye = (x + c.forward_m * fx, y + c.forward_m * fy, c.height_m)
         target = (eye[0] + fx * self._tilt_c, eye[1] + fy * self._tilt_c, eye[2] + self._tilt_s)
         return self.world.client.computeViewMatrix(eye, target, (0.0, 0.0, 1.0))
 
-    def capture(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
-        """Grayscale frame (H, W) uint8 and surface mask (H, W) uint8 (:class:`~racing.sim.world.Surface`)."""
+    def _pose_on(self, x: float, y: float, yaw: float, surface: RoadSurface):
+        """Eye, view direction and up vector of the camera on the road's plane (world frame)."""
+        c = self.config
+        forward, _, up = surface.frame(yaw)
+        eye = tuple(p + c.forward_m * f + c.height_m * u for p, f, u in zip((x, y, surface.z_m), forward, up))
+        view = tuple(self._tilt_c * f + self._tilt_s * u for f, u in zip(forward, up))
+        view_up = tuple(self._tilt_c * u - self._tilt_s * f for f, u in zip(forward, up))
+        return eye, view, view_up
+
+    def _ground_on(self, x: float, y: float, yaw: float, surface: RoadSurface) -> np.ndarray:
+        """(H, W) bool: the pixels whose view rays point below the horizon, the camera pitched and
+        rolled with the road."""
+        c = self.config
+        _, view, view_up = self._pose_on(x, y, yaw, surface)
+        right = (view[1] * view_up[2] - view[2] * view_up[1], view[2] * view_up[0] - view[0] * view_up[2],
+                 view[0] * view_up[1] - view[1] * view_up[0])
+        half = math.tan(math.radians(c.fov_deg) / 2.0)
+        v = (1.0 - 2.0 * (np.arange(c.height_px) + 0.5) / c.height_px) * half
+        u = (2.0 * (np.arange(c.width_px) + 0.5) / c.width_px - 1.0) * half
+        return view[2] + v[:, None] * view_up[2] + u[None, :] * right[2] < 0.0
+
+    def capture(self, x: float, y: float, yaw: float,
+                surface: RoadSurface | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Grayscale frame (H, W) uint8 and surface mask (H, W) uint8 (:class:`~racing.sim.world.Surface`);
+        ``surface`` as for :meth:`view_matrix`."""
         c = self.config
         self.world.show_chunks_near(x, y, math.cos(yaw), math.sin(yaw), c.view_distance_m)
         _, _, rgba, _, seg = self.world.client.getCameraImage(
-            c.width_px, c.height_px, self.view_matrix(x, y, yaw), self.projection,
+            c.width_px, c.height_px, self.view_matrix(x, y, yaw, surface), self.projection,
             renderer=pybullet.ER_TINY_RENDERER, shadow=0,
         )
         rgba = np.asarray(rgba, dtype=np.uint8).reshape(c.height_px, c.width_px, 4)
         gray = cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY)
         mask = self.world.surfaces(np.asarray(seg).reshape(c.height_px, c.width_px))
-        ground = self.ground_rows & (mask == Surface.SKY)
+        rows = self.ground_rows if surface is None else self._ground_on(x, y, yaw, surface)
+        ground = rows & (mask == Surface.SKY)
         gray[ground] = self.grass_gray
         mask[ground] = Surface.GRASS
         return gray, mask

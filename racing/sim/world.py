@@ -13,6 +13,12 @@ rebuild (:class:`TrackWorlds`).
 
 The drivable surface is the road plus its kerbs. Lateral offsets are measured from the centre
 line, positive to the left.
+
+On a track with heights every surface, kerb, barrier and edge wall follows the road: a point at
+lateral offset ``d`` sits ``d * tan(banking)`` above the centre line's height (the banked plane
+runs on past the road, as TORCS's ``tangent`` sides do), with each layer's small lift on top.
+The grass the camera fills in is then the level ground below the horizon, under a road that may
+run above or below it. A flat track builds exactly the world it built before heights.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from scipy.spatial import cKDTree
 from racing.atomic import atomic_write_text
 from racing.configuration import check_fields, positive
 from racing.tracks.cache import cache_dir, read_entry, write_entry
-from racing.tracks.geometry import Track
+from racing.tracks.geometry import BRIDGE_CLEARANCE_M, Track
 
 
 class Surface(IntEnum):
@@ -101,7 +107,8 @@ def mesh_cache_dir(track: Track, config: WorldConfig) -> Path:
     arrays after a client disconnects (about 2.8 MB per world), while it caches file meshes.
     """
     key = hashlib.sha1()
-    for array in (track.xy_m, track.normal, track.width_left_m, track.width_right_m, track.curvature):
+    heights = (track.z_m, track.bank_rad) if track.elevated else ()
+    for array in (track.xy_m, track.normal, track.width_left_m, track.width_right_m, track.curvature, *heights):
         key.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
     key.update(repr((config, MESH_FORMAT)).encode())
     for root in (cache_dir(), _process_mesh_dir()):
@@ -211,6 +218,8 @@ class TrackWorld:
         arc = np.abs(t.s_m[idx] - t.s_m[:, None])
         arc = np.minimum(arc, t.length_m - arc)
         other = arc > 2.0 * dist + 10.0
+        if t.elevated:  # a pass a bridge's height above or below is no neighbour
+            other &= np.abs(t.z_m[idx] - t.z_m[:, None]) < BRIDGE_CLEARANCE_M
         clearance = np.where(other, dist, np.inf).min(axis=1)
         with np.errstate(divide="ignore"):
             room = 0.9 / np.abs(t.curvature)
@@ -250,6 +259,9 @@ class TrackWorld:
         t = self.track
         wrapped = idx % t.n_points
         xy = t.xy_m[wrapped] + t.normal[wrapped] * offset[wrapped][:, None]
+        if t.elevated:
+            height = t.z_m[wrapped] + offset[wrapped] * np.tan(t.bank_rad[wrapped]) + z
+            return np.column_stack([xy, height])
         return np.column_stack([xy, np.full(len(idx), z)])
 
     def _ribbon(self, idx: np.ndarray, right: np.ndarray, left: np.ndarray, z: float):
