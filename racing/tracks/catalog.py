@@ -18,9 +18,10 @@ from racing.tracks.geometry import REPORT_SPLITS, SPLITS, Track
 from racing.tracks.io import load_track
 
 TRACKS_DIR = Path(os.environ.get("RACING_TRACKS_DIR", Path(__file__).resolve().parents[2] / "tracks"))
-CIRCUIT_POOLS = ("training-circuits", "validation")
+CIRCUIT_POOLS = ("training-circuits", "validation", "torcs")
 """Folders of ``TRACKS_DIR`` holding pools of imported circuits, outside ``--tracks all``: the
-circuits trained on beside the train track (split ``train``) and the validation circuits (``val``)."""
+circuits trained on beside the train track (split ``train``), the validation circuits (``val``)
+and the seed paper's four TORCS tracks (``test``, named on their own for its Table 1)."""
 
 
 PROCEDURAL = "procedural"
