@@ -140,3 +140,15 @@ def test_banking_tilts_the_edges_about_the_centre(tmp_path):
 def test_segments_that_do_not_close_in_height_are_refused(tmp_path):
     with pytest.raises(TrackError, match=r"do not close in height: they end \+3\.0 m"):
         read_torcs_track(write(tmp_path, hill_stadium(z_end=(3, 'unit="m"'))))
+
+
+def test_the_paper_tracks_ship_as_held_out_test_tracks_outside_all():
+    from racing.tracks.catalog import report_tracks, tracks_in_split
+
+    shipped = {t.name: t for t in tracks_in_split("test") if "torcs" in t.source}
+    assert sorted(shipped) == ["CG Speedway number 1", "CG track 2", "E-Track 4", "Wheel 2"]
+    for track in shipped.values():
+        xml = load_track(TRACKS_DIR / "torcs" / "source" / f"{Path(track.source).stem}.xml")
+        assert track.elevated and track.length_m == pytest.approx(xml.length_m, rel=1e-4)
+        assert track.climb_m() == pytest.approx(xml.climb_m(), abs=0.05)
+    assert not {t.name for t in report_tracks()} & set(shipped)
