@@ -285,7 +285,7 @@ class TrackEnv(gym.Env):
         steer, throttle, brake = self._controls(action)
         c = self.config
         # simulate
-        surface = self._locator.surface()  # None on a flat track
+        surface = self._surface  # the road under the car, as last observed; None on a flat track
         self.car.advance(steer, throttle, brake, self._substeps,
                          None if surface is None else (surface.gradient_x, surface.gradient_y))
         self._time_s += self._dt
@@ -347,7 +347,7 @@ class TrackEnv(gym.Env):
         s = self.car.state
         segmentation = None
         frame = None
-        surface = self._locator.surface()
+        surface = self._surface = self._locator.surface()
         if self.observation_mode != "camera":
             rays = self._sonar.read(s.x, s.y, s.yaw, surface)
             if self.config.sensor_noise_std > 0.0:
@@ -401,7 +401,7 @@ class TrackEnv(gym.Env):
         if self._renderer is None:
             self._renderer = ChaseRenderer(self._world, self.config.car, self._sonar)
         s = self.car.state
-        return self._renderer.render(s.x, s.y, s.yaw, self._last_rays, self._last_frame, self._locator.surface())
+        return self._renderer.render(s.x, s.y, s.yaw, self._last_rays, self._last_frame, self._surface)
 
     def close(self) -> None:
         if self._client is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import weakref
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -101,9 +102,9 @@ class TrackPose:
     right_edge_m: float
 
 
-@dataclass(frozen=True)
-class RoadSurface:
-    """The road under the car on a track with heights: its height there and its plane's slope."""
+class RoadSurface(NamedTuple):
+    """The road under the car on a track with heights: its height there and its plane's slope
+    (a named tuple: one is made every step)."""
 
     z_m: float
     gradient_x: float  # dz/dx of the road's plane, world frame
