@@ -57,6 +57,13 @@ class Surface(IntEnum):
 
 EDGE_GROUP = 1  # collision group of the drivable-edge walls (what the sonar sees)
 PARKING_M = 10_000.0  # the edge walls of a track not being driven wait this far below: out of every ray's reach
+EDGE_WALL_REACH_M = 25.0
+"""On a track with heights the edge walls reach this far above and below their road: a ray cast
+in the road's plane drifts off the road ahead, most in a banked turn (tan(bank) * d^2 / 2R: 2 m
+50 m into a 100 m turn banked 10°), and must still meet the wall the road's own surface would.
+Near a bridge each pass's walls stop midway between the two passes, 0.5 m above the middle."""
+BRIDGE_WALL_RADIUS_M = 40.0
+"""Walls within this of the other pass of a bridge (in plan) stop short of it."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +117,8 @@ def mesh_cache_dir(track: Track, config: WorldConfig) -> Path:
     heights = (track.z_m, track.bank_rad) if track.elevated else ()
     for array in (track.xy_m, track.normal, track.width_left_m, track.width_right_m, track.curvature, *heights):
         key.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    if track.elevated:
+        key.update(repr((EDGE_WALL_REACH_M, BRIDGE_WALL_RADIUS_M)).encode())
     key.update(repr((config, MESH_FORMAT)).encode())
     for root in (cache_dir(), _process_mesh_dir()):
         if root is None:  # RACING_CACHE_DIR="": no disk cache
@@ -260,7 +269,8 @@ class TrackWorld:
         wrapped = idx % t.n_points
         xy = t.xy_m[wrapped] + t.normal[wrapped] * offset[wrapped][:, None]
         if t.elevated:
-            height = t.z_m[wrapped] + offset[wrapped] * np.tan(t.bank_rad[wrapped]) + z
+            lift = z[wrapped] if np.ndim(z) else z
+            height = t.z_m[wrapped] + offset[wrapped] * np.tan(t.bank_rad[wrapped]) + lift
             return np.column_stack([xy, height])
         return np.column_stack([xy, np.full(len(idx), z)])
 
@@ -352,8 +362,9 @@ class TrackWorld:
         path = self._mesh_dir / "edge_walls.obj"
         if not path.exists():
             idx = np.concatenate([self._mesh_index, [self.track.n_points]])
-            v1, t1 = self._wall(idx, self.drivable_left_m, -1.0, 3.0, facing_left=False)
-            v2, t2 = self._wall(idx, -self.drivable_right_m, -1.0, 3.0, facing_left=True)
+            bottom, top = self._edge_wall_extents() if self.track.elevated else (-1.0, 3.0)
+            v1, t1 = self._wall(idx, self.drivable_left_m, bottom, top, facing_left=False)
+            v2, t2 = self._wall(idx, -self.drivable_right_m, bottom, top, facing_left=True)
             write_obj(path, np.vstack([v1, v2]), np.vstack([t1, t2 + len(v1)]))
         shape = self.client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path),
                                                  flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH)
@@ -366,6 +377,23 @@ class TrackWorld:
         self.client.changeVisualShape(body, -1, rgbaColor=(1.0, 1.0, 1.0, 0.0))
         self._register(body, Surface.SKY)
         return body
+
+    def _edge_wall_extents(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each point's edge-wall bottom and top, metres from its road (see :data:`EDGE_WALL_REACH_M`)."""
+        t = self.track
+        bottom = np.full(t.n_points, -EDGE_WALL_REACH_M)
+        top = np.full(t.n_points, EDGE_WALL_REACH_M)
+        tree = cKDTree(t.xy_m)
+        for i, near in enumerate(tree.query_ball_point(t.xy_m, BRIDGE_WALL_RADIUS_M)):
+            near = np.asarray(near, dtype=int)
+            arc = np.abs(t.s_m[near] - t.s_m[i])
+            arc = np.minimum(arc, t.length_m - arc)
+            other = near[(np.abs(t.z_m[near] - t.z_m[i]) >= BRIDGE_CLEARANCE_M) & (arc > 3.0 * BRIDGE_WALL_RADIUS_M)]
+            if len(other):
+                middle = (t.z_m[other] - t.z_m[i]) / 2.0 + 0.5
+                top[i] = min(top[i], middle[middle > 0].min(initial=EDGE_WALL_REACH_M))
+                bottom[i] = max(bottom[i], middle[middle < 0].max(initial=-EDGE_WALL_REACH_M))
+        return bottom, top
 
     def park(self) -> None:
         """Take the edge walls out of the rays' way while another track is driven in this client:

@@ -46,8 +46,9 @@ MAX_GRADE = 0.25
 """The steepest rise or fall between two points, as a fraction of the distance (25%)."""
 MAX_BANK_DEG = 30.0
 BRIDGE_CLEARANCE_M = 4.5
-"""Where the centre line crosses itself, the two passes are at least this far apart in height: the
-sonar's edge walls reach 1 m below and 3 m above their own road, and must not meet the other's."""
+"""Where the centre line crosses itself, the two passes are at least this far apart in height: a
+car (about 1.3 m high) fits under the bridge, and the sonar's edge walls of each pass, which stop
+midway between the two, leave each pass's rays (0.5 m above its road) 2 m or more of room."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -88,6 +88,9 @@ def test_the_rays_are_cast_in_the_banked_plane(write_track, circle_track_file):
     tilted = Sonar(banked, UNIFORM_RAY_ANGLES_DEG).read(200.0, 0.0, math.pi / 2, surface)
     for side in (0, -1):  # straight across the road: the same walls, the plane's slope longer
         assert tilted[side] == pytest.approx(level[side] / math.cos(math.radians(20.0)), rel=2e-3)
+    # straight ahead, level in the plane: 53 m on, where the outer wall is met, the banked road
+    # has risen 2.6 m above the plane, and the ray still meets the wall the road would
+    assert tilted[9] == pytest.approx(level[9], rel=2e-3) and level[9] * 200.0 == pytest.approx(53.4, abs=0.5)
     flat_client.disconnect()
     banked_client.disconnect()
 
