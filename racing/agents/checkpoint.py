@@ -208,6 +208,16 @@ def read_policy_state(path: str | Path) -> dict[str, torch.Tensor]:
     return state
 
 
+def load_policy_weights(policy, path: str | Path, layout: str) -> None:
+    """``path``'s weights into ``policy``, set to predict; ``layout`` names what the policy was
+    built from, for the error when the weights do not fit it."""
+    try:
+        policy.load_state_dict(read_policy_state(path))
+    except RuntimeError as err:
+        raise CheckpointError(f"{path}: policy.pth does not fit {layout}: {err}") from None
+    policy.set_training_mode(False)
+
+
 def restore_weights(model, path: str | Path, metadata: dict) -> None:
     """Load a checkpoint's policy weights and optimiser state into ``model``, an algorithm built
     from its config (never unpickled from the zip), and its step count from ``metadata``."""

@@ -13,7 +13,7 @@ from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from torch import nn
 
-from racing.agents.checkpoint import CheckpointError, read_checkpoint, read_policy_state
+from racing.agents.checkpoint import CheckpointError, load_policy_weights, read_checkpoint
 from racing.agents.config import AgentConfig
 from racing.envs.track_env import TrackEnvConfig, sonar_mirror
 from racing.sim.sensors import ray_angles
@@ -162,11 +162,7 @@ class SonarAgent:
                                           use_sde=config.use_sde, ortho_init=False, **policy_kwargs(config))
         except (TypeError, ValueError) as err:
             raise CheckpointError(f"{path}: its config does not build a policy: {err}") from None
-        try:
-            policy.load_state_dict(read_policy_state(path))
-        except RuntimeError as err:
-            raise CheckpointError(f"{path}: weights do not fit the recorded policy layout: {err}") from None
-        policy.set_training_mode(False)
+        load_policy_weights(policy, path, "the recorded policy layout")
         return cls(policy, config.env, metadata)
 
     @property

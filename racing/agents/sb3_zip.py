@@ -20,7 +20,7 @@ from pathlib import Path
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
-from racing.agents.checkpoint import METADATA_NAME, CheckpointError, read_policy_state
+from racing.agents.checkpoint import METADATA_NAME, CheckpointError, load_policy_weights
 from racing.agents.policy import SonarAgent
 from racing.configuration import load_config
 from racing.envs.track_env import TrackEnv, TrackEnvConfig
@@ -117,11 +117,7 @@ def load_sb3_agent(path: str | Path, env_config: TrackEnvConfig = TrackEnvConfig
                                    **layout)
     except (TypeError, ValueError, AssertionError) as err:
         raise CheckpointError(f"{path}: its policy_kwargs do not build a policy: {err}") from None
-    try:
-        policy.load_state_dict(read_policy_state(path))
-    except RuntimeError as err:
-        raise CheckpointError(f"{path}: policy.pth does not fit the policy its data describes: {err}") from None
-    policy.set_training_mode(False)
+    load_policy_weights(policy, path, "the policy its data describes")
     steps = data.get("num_timesteps")
     metadata = {"format": "stable-baselines3", "num_timesteps": steps if isinstance(steps, int) else 0,
                 "seed": data.get("seed")}

@@ -110,20 +110,20 @@ def parse_weightings(spec: str | None) -> tuple[str, ...]:
         return ()
     if spec == "all":
         return WEIGHTINGS
-    found = tuple(dict.fromkeys(w.strip() for w in spec.split(",") if w.strip()))
-    bad = [w for w in found if w not in WEIGHTINGS]
-    if bad or not found:
-        raise DriverError(f"--weighting: unknown weighting {', '.join(map(repr, bad)) or repr(spec)}; choose from "
-                          f"{', '.join(WEIGHTINGS)} or all")
-    return found
+    return tuple(_known_names(spec, WEIGHTINGS, "--weighting", "weighting", " or all"))
 
 
 def parse_drivers(spec: str) -> list[str]:
-    names = list(dict.fromkeys(d.strip() for d in spec.split(",") if d.strip()))
-    unknown = [d for d in names if d not in DRIVERS]
+    return _known_names(spec, DRIVERS, "--driver", "driver")
+
+
+def _known_names(spec: str, known, option: str, what: str, more: str = "") -> list[str]:
+    """The comma-separated names of ``spec``, each once, in order; a :class:`DriverError` names any not ``known``."""
+    names = list(dict.fromkeys(name.strip() for name in spec.split(",") if name.strip()))
+    unknown = [name for name in names if name not in known]
     if unknown or not names:
-        raise DriverError(f"--driver: unknown driver {', '.join(map(repr, unknown)) or repr(spec)}; "
-                          f"choose from {', '.join(DRIVERS)}")
+        raise DriverError(f"{option}: unknown {what} {', '.join(map(repr, unknown)) or repr(spec)}; choose from "
+                          f"{', '.join(known)}{more}")
     return names
 
 
