@@ -42,9 +42,11 @@ def pinned_to_one_core():
         os.sched_setaffinity(0, before)
 
 
-def peak_rss_mb() -> float:
-    """The process's peak resident memory so far."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+def peak_rss_mb(children: bool = False) -> float:
+    """The process's peak resident memory so far; ``children``: that of its largest child process
+    that has ended (a vector env's worker, once closed)."""
+    who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
+    return resource.getrusage(who).ru_maxrss / 1024.0  # Linux reports KiB
 
 
 @dataclass(frozen=True)

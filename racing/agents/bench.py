@@ -34,6 +34,7 @@ class TrainBenchResult:
     steps_per_s: float  # steps / seconds
     breakdown_s: dict[str, float]  # PARTS → seconds in all
     peak_rss_mb: float  # of this process, the run included
+    worker_peak_rss_mb: float  # of the largest env worker process (0 without one)
 
 
 class _Counted(Timed):
@@ -88,4 +89,5 @@ def bench_training(config: AgentConfig, steps: int) -> TrainBenchResult:
     vec_env.close()
     totals["rest"] = seconds - sum(totals[k] for k in PARTS if k != "rest")
     done = int(model.num_timesteps)
-    return TrainBenchResult(done, counts["reset"], seconds, done / seconds, totals, peak_rss_mb())
+    workers_mb = peak_rss_mb(children=True) if config.env_processes > 1 else 0.0  # the workers have ended
+    return TrainBenchResult(done, counts["reset"], seconds, done / seconds, totals, peak_rss_mb(), workers_mb)

@@ -22,6 +22,7 @@ def report_training(config_path: Path, steps: int, log: Callable[[str], None] = 
         "no eval callback")
     r = bench_training(config, steps)
     log(f"{r.steps:,} steps in {r.seconds:.1f} s: {r.steps_per_s:.0f} steps/s, {r.resets:,} resets, "
-        f"peak RSS {r.peak_rss_mb:,.0f} MB")
+        f"peak RSS {r.peak_rss_mb:,.0f} MB" + (f" (and {config.env_processes - 1} env worker(s): the largest "
+                                               f"{r.worker_peak_rss_mb:,.0f} MB)" if r.worker_peak_rss_mb else ""))
     log("  ".join(f"{k} {r.breakdown_s[k]:.1f} s ({r.breakdown_s[k] / r.seconds:.0%})" for k in PARTS))
     return r
