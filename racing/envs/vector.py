@@ -16,6 +16,7 @@ learner, ``VecNormalize`` or RL Zoo takes it.
 from __future__ import annotations
 
 import multiprocessing as mp
+import traceback
 from collections.abc import Callable, Sequence
 from multiprocessing.shared_memory import SharedMemory
 
@@ -23,6 +24,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper, VecEnv, VecEnvIndices
+
+from racing.errors import RacingError
 
 
 class _Buffers:
@@ -55,7 +58,13 @@ class _Buffers:
 
 def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, names: dict[str, str]) -> None:
     parent_remote.close()
-    envs = DummyVecEnv(env_fns.var)
+    try:
+        envs = DummyVecEnv(env_fns.var)
+    except Exception as err:  # an env that cannot be built: the main process raises it (exceptions may not pickle)
+        remote.send((isinstance(err, RacingError), str(err) if isinstance(err, RacingError) else traceback.format_exc()))
+        remote.close()
+        return
+    remote.send(None)
     buffers = _Buffers(envs.num_envs, envs.observation_space, envs.action_space, names)
     try:
         while True:
@@ -107,6 +116,14 @@ class _Worker:
                                          self.buffers.names()))
         self.process.start()
         work_remote.close()
+        failed = self.remote.recv()
+        if failed is not None:
+            self.process.join()
+            self.buffers.close(unlink=True)
+            users, message = failed
+            if users:
+                raise RacingError(message)  # one line, as the env would have raised it in this process
+            raise RuntimeError(f"an env worker could not build its envs:\n{message}")
 
     def ask(self, command: str, data=None):
         self.remote.send((command, data))

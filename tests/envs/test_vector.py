@@ -9,6 +9,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import racing
 from racing.envs.track_env import TrackEnvConfig
 from racing.envs.vector import GroupedVecEnv
+from racing.errors import RacingError
 
 SOURCES = ["procedural:circuit:3", "procedural:tightening:3", "meadow"]
 
@@ -63,3 +64,8 @@ def test_only_box_spaces_and_a_sensible_process_count_are_taken():
         GroupedVecEnv(env_fns(2), n_processes=3)
     with pytest.raises(ValueError, match="Box spaces only"):
         GroupedVecEnv([lambda: gym.make("FrozenLake-v1")] * 2, n_processes=2)
+
+
+def test_an_env_a_worker_cannot_build_gives_its_one_line_here():
+    with pytest.raises(RacingError, match="^no-such-track: "):
+        GroupedVecEnv(env_fns(1) + [partial(short_env, "no-such-track")], n_processes=2)
