@@ -52,14 +52,14 @@ def test_gradients_reach_the_segmenter_through_in_view_rays_only():
     elsewhere = torch.full((2, 19), 0.3, requires_grad=True)
     in_view = torch.from_numpy(oracle.caster.in_view)
 
-    rays = oracle(frames, elsewhere)
+    rays = oracle(frames, elsewhere).rays
     assert rays.shape == (2, 19) and bool(((rays >= 0) & (rays <= 1)).all())
     rays[:, ~in_view].sum().backward()
     assert elsewhere.grad is None  # the given rays are detached
     assert all(p.grad is None or not p.grad.any() for p in oracle.segmenter.parameters())
 
     oracle.zero_grad()
-    oracle(frames, elsewhere)[:, in_view].sum().backward()
+    oracle(frames, elsewhere).rays[:, in_view].sum().backward()
     grads = [p.grad for p in oracle.segmenter.parameters()]
     assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
 
@@ -69,7 +69,7 @@ def test_rays_marked_elsewhere_take_the_given_readings_without_gradient():
     frames = torch.zeros((1, 3, 64, 64), dtype=torch.uint8)
     marked = np.zeros((1, 19), bool)
     marked[0, 9] = True  # straight ahead, in view
-    rays = oracle(frames, torch.full((1, 19), 0.25), marked)
+    rays = oracle(frames, torch.full((1, 19), 0.25), marked).rays
     assert float(rays[0, 9].detach()) == 0.25
     rays[0, 9].backward()
     assert all(p.grad is None or not p.grad.any() for p in oracle.segmenter.parameters())

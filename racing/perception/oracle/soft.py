@@ -15,6 +15,8 @@ segmenter's weights in a differentiable way. They are detached here whatever is 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import torch
 from torch import nn
@@ -50,6 +52,11 @@ def soft_rays(probabilities: torch.Tensor, caster: RayCaster, config: OracleConf
     return torch.where(take, given, measured)
 
 
+class SoftOracleOutput(NamedTuple):
+    rays: torch.Tensor  # (N, R) normalised
+    logits: torch.Tensor  # (N, C, H, W): the segmenter's, for a loss on the masks beside the one on the rays
+
+
 class SoftOracle(nn.Module):
     """A segmenter and the soft reduce and cast as one module: frames (N, F, H, W) → rays (N, R).
 
@@ -64,7 +71,8 @@ class SoftOracle(nn.Module):
         self.caster = soft_caster(camera, angles_deg, max_range_m, config)
 
     def forward(self, frames: torch.Tensor, elsewhere_rays: torch.Tensor,
-                elsewhere: torch.Tensor | np.ndarray | None = None) -> torch.Tensor:
+                elsewhere: torch.Tensor | np.ndarray | None = None) -> SoftOracleOutput:
         """Rays of ``frames``; ``elsewhere_rays`` and ``elsewhere`` as :func:`soft_rays` takes them."""
-        probabilities = torch.softmax(self.segmenter(frames).logits, 1)
-        return soft_rays(probabilities, self.caster, self.config, elsewhere_rays, elsewhere)
+        logits = self.segmenter(frames).logits
+        rays = soft_rays(torch.softmax(logits, 1), self.caster, self.config, elsewhere_rays, elsewhere)
+        return SoftOracleOutput(rays, logits)
