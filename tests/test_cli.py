@@ -210,6 +210,38 @@ def test_train_coupled_smoke_checkpoints_both_sides(tmp_path):
     assert SonarAgent.load(out / "last" / "agent.zip").metadata["coupled"]["iteration"] == 1
 
 
+@pytest.mark.slow
+def test_train_coupled_retrains_a_segmenter_through_the_soft_oracle(tmp_path):
+    import torch
+    from safetensors.torch import load_file
+
+    from racing.agents.policy import SonarAgent
+    from racing.perception.common.checkpoint import read_perception_metadata
+    from racing.perception.segmentation.model import load_segmenter
+    from racing.shipped import SEGMENTER
+
+    out, recipe = tmp_path / "coupled", tmp_path / "recipe.toml"
+    recipe.write_text("episode_steps = 10\n")  # episodes cut in the rollout: the memory's tail and reset
+    result = runner.invoke(app, ["train-coupled", "--config", str(recipe), "--perception", str(SEGMENTER),
+                                 "--out", str(out),
+                                 "--iterations", "1", "--envs", "2", "--rollout-steps", "24", "--batch-size", "24",
+                                 "--epochs", "1", "--perception-lr", "1e-4", "--eval-tracks", "procedural:1000000",
+                                 "--eval-seconds", "3", "--threads", "1", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    history = json.loads((out / "history.json").read_text())
+    assert [h["iteration"] for h in history] == [0, 1] and history[1]["steps"] == 48
+    assert history[1]["train_episodes"] == 4
+    assert 0.0 < history[1]["cnn_cross_entropy"] < 1.0  # the shipped segmenter, on frames it has not seen
+    recorded = read_perception_metadata(out / "last" / "perception.safetensors")["coupled"]
+    assert recorded["config"]["segmenter"]["learning_rate"] == 1e-4
+    assert SonarAgent.load(out / "last" / "agent.zip").metadata["coupled"]["agent"].endswith("pixel-pipeline/agent.zip")
+    start, retrained = load_file(str(SEGMENTER)), load_file(str(out / "last" / "perception.safetensors"))
+    assert any(not torch.equal(start[name], retrained[name]) for name in start)
+    for directory in (out, out / "last"):
+        SonarAgent.load(directory / "agent.zip")
+        load_segmenter(directory / "perception.safetensors")
+
+
 def test_train_coupled_keeps_held_out_tracks_out():
     result = runner.invoke(app, ["train-coupled", "--eval-tracks", "meadow"])
     assert result.exit_code == 2 and "meadow: a dev track cannot score the coupled pair" in result.output

@@ -1,4 +1,4 @@
-"""Commands on the pieces joined: ``train-coupled`` (agent and ray CNN retrained together), and the
+"""Commands on the pieces joined: ``train-coupled`` (agent and ray CNN or segmenter retrained together), and the
 Oracle's ``evaluate-oracle`` and ``plot-oracle``."""
 
 from __future__ import annotations
@@ -23,15 +23,18 @@ from racing.perception.common.dataset import load_split
 from racing.perception.oracle.ipm import RayCastConfig
 from racing.perception.oracle.plots import plot_oracle_report, plot_oracle_sample
 from racing.perception.oracle.rays import OracleConfig
-from racing.perception.segmentation.model import load_segmenter
+from racing.perception.common.checkpoint import read_perception_metadata
+from racing.perception.segmentation.learner import SegmenterUpdateConfig
+from racing.perception.segmentation.model import is_segmenter, load_segmenter
 from racing.perception.sonarnet.learner import PerceptionUpdateConfig
-from racing.shipped import RAY_CNN_AGENT, ray_cnn
+from racing.shipped import PIXEL_PIPELINE_AGENT, RAY_CNN_AGENT, ray_cnn
 from racing.tracks.catalog import parse_tracks, selection_tracks
 
 
 COUPLED_OPTIONS = {"iterations": "--iterations", "n_envs": "--envs", "rollout_steps": "--rollout-steps",
                    "n_epochs": "--epochs", "batch_size": "--batch-size", "agent.learning_rate": "--agent-lr",
                    "perception.learning_rate": "--perception-lr", "perception.supervised_weight": "--supervised-weight",
+                   "segmenter.learning_rate": "--perception-lr", "segmenter.supervised_weight": "--supervised-weight",
                    "eval_tracks": "--eval-tracks", "eval_max_sim_time_s": "--eval-seconds",
                    "eval_episodes": "--eval-episodes", "seed": "--seed", "torch_threads": "--threads"}
 """train-coupled's options that set a CoupledConfig key: key path → option."""
@@ -40,10 +43,11 @@ COUPLED_OPTIONS = {"iterations": "--iterations", "n_envs": "--envs", "rollout_st
 def train_coupled_command(
     recipe: Path = typer.Option(None, "--config", help="A recipe: a TOML file of CoupledConfig keys (see "
                                 "pipelines/coupled.toml); the options given beside it override its keys."),
-    agent: Path = typer.Option(None, "--agent", help=f"{AGENT_HELP} to start from; the ray CNNs' agent by default.",
-                               callback=agent_file),
-    perception: Path = typer.Option(None, "--perception", help="Start CNN (a checkpoint or model folder); the "
-                                    "shipped default ray CNN by default.", callback=perception_file),
+    agent: Path = typer.Option(None, "--agent", help=f"{AGENT_HELP} to start from; the ray CNNs' agent by default, "
+                               "the pixel pipeline's with a segmenter.", callback=agent_file),
+    perception: Path = typer.Option(None, "--perception", help="Start CNN (a checkpoint or model folder): a ray CNN, "
+                                    "or a segmenter, retrained through the soft Oracle; the shipped default ray CNN "
+                                    "by default.", callback=perception_file),
     out: Path = typer.Option(Path("runs/coupled"), "--out", help="Output directory (best pair at the top, last/).",
                              callback=dir_out),
     iterations: int = typer.Option(None, "--iterations",
@@ -57,10 +61,12 @@ def train_coupled_command(
     agent_lr: float = typer.Option(None, "--agent-lr", help="The agent's learning rate (default "
                                    f"{AgentUpdateConfig.learning_rate:g})."),
     perception_lr: float = typer.Option(None, "--perception-lr", help="The CNN's learning rate (default "
-                                        f"{PerceptionUpdateConfig.learning_rate:g})."),
+                                        f"{PerceptionUpdateConfig.learning_rate:g}; a segmenter's "
+                                        f"{SegmenterUpdateConfig.learning_rate:g})."),
     supervised_weight: float = typer.Option(
         None, "--supervised-weight", help="Weight of the CNN's L2 loss to the true rays on the rollout frames, beside "
-        f"dL/dŷ (default {PerceptionUpdateConfig.supervised_weight:g}: Eq. 2 alone)."),
+        f"dL/dŷ (default {PerceptionUpdateConfig.supervised_weight:g}: Eq. 2 alone); a segmenter's cross-entropy to "
+        f"the true masks (default {SegmenterUpdateConfig.supervised_weight:g})."),
     eval_tracks: str = typer.Option(None, "--eval-tracks", help="Tracks the pair is scored on after every iteration, "
                                     f"not dev or test (default {','.join(CoupledConfig.eval_tracks)})."),
     eval_seconds: float = typer.Option(None, "--eval-seconds", help="Cap of each scoring episode in simulated "
@@ -72,20 +78,24 @@ def train_coupled_command(
     threads: int = typer.Option(None, "--threads", help=f"Torch threads (default {CoupledConfig.torch_threads})."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
-    """Retrain agent and CNN together from pixels: the CNN learns from the agent's dL/dŷ (paper §3.4)."""
+    """Retrain agent and CNN together from pixels: the CNN learns from the agent's dL/dŷ (paper §3.4); a
+    segmenter learns it through the soft Oracle's rays, beside its cross-entropy to the true masks."""
     with reported():
         scored_on = None if eval_tracks is None else \
             tuple(selection_tracks(eval_tracks, ("dev", "val", "test"), "score the coupled pair"))
+        segmenter = perception is not None and is_segmenter(read_perception_metadata(perception))
+    side = "segmenter" if segmenter else "perception"  # the CoupledConfig table of the CNN's own settings
     overrides = {"iterations": iterations, "n_envs": n_envs, "rollout_steps": rollout_steps, "n_epochs": epochs,
-                 "batch_size": batch_size, "agent.learning_rate": agent_lr, "perception.learning_rate": perception_lr,
-                 "perception.supervised_weight": supervised_weight, "eval_tracks": scored_on,
+                 "batch_size": batch_size, "agent.learning_rate": agent_lr, f"{side}.learning_rate": perception_lr,
+                 f"{side}.supervised_weight": supervised_weight, "eval_tracks": scored_on,
                  "eval_max_sim_time_s": eval_seconds, "eval_episodes": eval_episodes, "seed": seed_value,
                  "torch_threads": threads}
     with reported(options=given(overrides, COUPLED_OPTIONS)):
         config = CoupledConfig.from_toml(recipe, overrides)
     with reported(), interrupt_note(lambda: f"the best pair so far is in {out}, the last in {out / 'last'}"
                                     if (out / "agent.zip").is_file() else "no pair was written"):
-        result = train_coupled(agent or RAY_CNN_AGENT, perception or ray_cnn(), out, config, progress, log=typer.echo)
+        result = train_coupled(agent or (PIXEL_PIPELINE_AGENT if segmenter else RAY_CNN_AGENT), perception or ray_cnn(),
+                               out, config, progress, log=typer.echo)
     best = result.history[result.best_iteration]
     typer.echo(f"best iteration {result.best_iteration} (eval mean {best['eval_mean_m']:.0f} m): {result.agent_path}, "
                f"{result.perception_path} ({result.wall_time_s / 60:.1f} min)")

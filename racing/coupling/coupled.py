@@ -13,6 +13,10 @@ collect rollouts from pixels, then for each minibatch the paper's steps:
    measured on those frames (the states the pixel pipeline itself reaches);
 7. with learning rates that are separate options of the two sides.
 
+The CNN is the start checkpoint's: a ray CNN (SonarNet, ``perception`` settings), or a
+segmenter (SegNet, ``segmenter`` settings), whose rays are the soft Oracle's and whose
+supervised term is the cross-entropy to the true masks (:mod:`racing.coupling.perception_sides`).
+
 Iteration 0 is the plug-and-play pair, evaluated before any update. After every iteration the
 deterministic pixel pipeline is evaluated on ``eval_tracks`` (never dev or test tracks): that
 is the roll-out distance per iteration of the paper's Fig. 5; the best pair is kept.
@@ -36,13 +40,16 @@ from racing.agents.train import track_sources_per_env
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, load_config, non_negative, positive, require, to_dict
 from racing.coupling.messages import PredictedRays, RaysGradient
-from racing.coupling.pixel_driver import PixelDriver
+from racing.coupling.perception_sides import RayCNNSide, SegmenterSide
 from racing.envs.track_env import TrackEnv
 from racing.envs.wrappers import FrameStack
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.figures import pyplot, save_figure
-from racing.perception.common.checkpoint import load_perception, save_perception
+from racing.perception.common.checkpoint import load_perception, read_perception_metadata, save_perception
+from racing.perception.segmentation.learner import SegmenterLearner, SegmenterUpdateConfig
+from racing.perception.segmentation.model import is_segmenter, load_segmenter
 from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
+from racing.sim.sensors import ray_angles
 from racing.tracks.catalog import PROCEDURAL_SPLIT, resolve_source
 from racing.tracks.errors import TrackError
 
@@ -56,7 +63,8 @@ class CoupledConfig:
     batch_size: int = 256
     episode_steps: int = 6_000  # control steps before an episode is truncated
     agent: AgentUpdateConfig = field(default_factory=AgentUpdateConfig)
-    perception: PerceptionUpdateConfig = field(default_factory=PerceptionUpdateConfig)
+    perception: PerceptionUpdateConfig = field(default_factory=PerceptionUpdateConfig)  # a ray CNN's side
+    segmenter: SegmenterUpdateConfig = field(default_factory=SegmenterUpdateConfig)  # a segmenter's side
     # the pair is scored on these after every iteration: train or procedural tracks, never dev or test
     eval_tracks: tuple[str, ...] = ("sweepfield", "procedural:1000000", "procedural:technical:1000000")
     eval_episodes: int = 1
@@ -97,19 +105,27 @@ class CoupledResult:
 
 
 class _PixelEnvs:
-    """The rollout envs: stacked frames and the measured part of the sonar vector, auto-reset."""
+    """The rollout envs, auto-reset: stacked frames, the sonar vector (its rays are replaced by
+    predictions; the true ones supervise a ray CNN), the true masks (which supervise a
+    segmenter) and the yaw rates (the gyro that carries a segmenter side's memory)."""
 
     def __init__(self, sources: list[list[str]], env_config, n_frames: int, episode_steps: int, seed: int) -> None:
         self.envs = [TimeLimit(FrameStack(TrackEnv(s, observation="both", config=env_config), n_frames), episode_steps)
                      for s in sources]
-        first = [env.reset(seed=seed + k)[0] for k, env in enumerate(self.envs)]
-        self.frames = np.stack([o["camera"] for o in first])
-        self.measured = np.stack([o["sonar"] for o in first])  # rays are replaced by predictions
+        first = [env.reset(seed=seed + k) for k, env in enumerate(self.envs)]
+        self.frames = np.stack([o["camera"] for o, _ in first])
+        self.measured = np.stack([o["sonar"] for o, _ in first])
+        self.masks = np.stack([info["segmentation"] for _, info in first])
+        self.yaw_rates = np.array([self._yaw_rate(env) for env in self.envs], dtype=np.float32)
+
+    @staticmethod
+    def _yaw_rate(env) -> float:
+        return float(env.unwrapped.car.state.r)
 
     def step(self, actions: np.ndarray):
         rewards = np.zeros(len(self.envs), dtype=np.float32)
         dones = np.zeros(len(self.envs), dtype=bool)
-        truncated_obs: dict[int, dict] = {}
+        truncated_obs: dict[int, tuple[dict, float]] = {}  # the last observation and yaw rate of a cut episode
         finished: list[dict] = []
         for k, env in enumerate(self.envs):
             obs, reward, terminated, truncated, info = env.step(actions[k])
@@ -119,9 +135,10 @@ class _PixelEnvs:
                 finished.append({"track": info["track"], "distance_m": info["distance_m"],
                                  "end": info["termination"] or info["truncation"] or "time_limit"})
                 if truncated and not terminated:
-                    truncated_obs[k] = obs
-                obs, _ = env.reset()
-            self.frames[k], self.measured[k] = obs["camera"], obs["sonar"]
+                    truncated_obs[k] = (obs, self._yaw_rate(env))
+                obs, info = env.reset()
+            self.frames[k], self.measured[k], self.masks[k] = obs["camera"], obs["sonar"], info["segmentation"]
+            self.yaw_rates[k] = self._yaw_rate(env)
         return rewards, dones, truncated_obs, finished
 
     def close(self) -> None:
@@ -134,19 +151,19 @@ def _observations(rays: PredictedRays, measured: np.ndarray) -> torch.Tensor:
     return torch.cat([rays.rays, torch.as_tensor(measured[:, n:], dtype=torch.float32)], dim=1)
 
 
-def coupled_step(agent: AgentLearner, perception: PerceptionLearner, frames: np.ndarray, measured: np.ndarray,
-                 actions: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
-                 returns: torch.Tensor) -> dict:
-    """Steps 1 and 3–6 on one minibatch; only the two messages cross between the sides."""
-    sent = PredictedRays(perception.predict_for_update(frames))
+def coupled_step(agent: AgentLearner, perception: RayCNNSide | SegmenterSide, frames: np.ndarray,
+                 measured: np.ndarray, actions: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
+                 returns: torch.Tensor, masks: np.ndarray | None = None,
+                 record: dict[str, np.ndarray] | None = None) -> dict:
+    """Steps 1 and 3–6 on one minibatch; only the two messages cross between the sides. ``masks``
+    and ``record`` (the side's, from the rollout) are the minibatch's rows."""
+    sent = PredictedRays(perception.predict_for_update(frames, record or {}))
     observations = _observations(sent, measured).requires_grad_(True)
     update = agent.update(observations, actions, old_log_probs, advantages, returns)
     back = RaysGradient(update.observation_grad[:, :sent.shape[1]].contiguous())
     back.check_matches(sent)
-    true_rays = torch.as_tensor(measured[:, :sent.shape[1]], dtype=torch.float32)  # the simulator's, for the CNN
-    cnn = perception.update(back.d_loss_d_rays, true_rays)
-    return {"policy_loss": update.policy_loss, "value_loss": update.value_loss, "approx_kl": update.approx_kl,
-            "cnn_grad_norm": cnn["grad_norm"], "cnn_mse": cnn["mse"]}
+    cnn = perception.update(back.d_loss_d_rays, measured, masks)
+    return {"policy_loss": update.policy_loss, "value_loss": update.value_loss, "approx_kl": update.approx_kl, **cnn}
 
 
 def _advantages(rewards, values, dones_after, last_values, gamma, lam):
@@ -163,8 +180,8 @@ def _advantages(rewards, values, dones_after, last_values, gamma, lam):
     return advantages, advantages + values
 
 
-def _evaluate(agent: AgentLearner, perception: PerceptionLearner, config: CoupledConfig) -> dict:
-    driver = PixelDriver(agent.driver(), perception.model)
+def _evaluate(agent: AgentLearner, perception: RayCNNSide | SegmenterSide, config: CoupledConfig) -> dict:
+    driver = perception.driver(agent.driver())
     results = evaluate(lambda: driver, list(config.eval_tracks), config.eval_episodes, config.seed,
                        EpisodeCap(config.eval_max_laps, config.eval_max_sim_time_s), workers=1, progress=False)
     per_track: dict[str, list[float]] = {}
@@ -200,10 +217,16 @@ def train_coupled(agent_path: str | Path, perception_path: str | Path, out_dir: 
     torch.set_num_threads(config.torch_threads)
     torch.manual_seed(config.seed)
     agent = AgentLearner(agent_path, config.agent)
-    model, perception_meta = load_perception(perception_path)
-    perception = PerceptionLearner(model, config.perception)
     env_config = agent.agent_config.env
     sources = track_sources_per_env(replace(agent.agent_config, n_envs=config.n_envs))
+    if is_segmenter(read_perception_metadata(perception_path)):
+        model, perception_meta = load_segmenter(perception_path)
+        angles = [float(a) for a in ray_angles(env_config.ray_angles)]
+        perception = SegmenterSide(SegmenterLearner(model, env_config.camera, angles, env_config.max_range_m,
+                                                    config.segmenter), env_config, angles, config.n_envs)
+    else:
+        model, perception_meta = load_perception(perception_path)
+        perception = RayCNNSide(PerceptionLearner(model, config.perception))
     kept_meta = {k: v for k, v in perception_meta.items() if k not in ("format", "format_version", "racing_version",
                                                                        "model")}
     provenance = {"agent": str(agent_path), "perception": str(perception_path), "config": to_dict(config)}
@@ -225,6 +248,14 @@ def train_coupled(agent_path: str | Path, perception_path: str | Path, out_dir: 
     sde_every = agent.agent_config.sde_sample_freq if agent.policy.use_sde else 0
     T, N = config.rollout_steps, config.n_envs
     steps_done = 0
+    every_env = list(range(N))
+
+    def perceive() -> tuple[PredictedRays, dict[str, np.ndarray]]:
+        """The rays of the envs' current frames, once per frame (a segmenter side's memory moves on)."""
+        rays, record = perception.rays(every_env, envs.frames, envs.measured, envs.yaw_rates)
+        return PredictedRays(rays), record
+
+    sent, record = perceive()
     bar = tqdm(range(1, config.iterations + 1), desc="coupled", unit="iter", disable=not progress)
     try:
         for iteration in bar:
@@ -233,27 +264,35 @@ def train_coupled(agent_path: str | Path, perception_path: str | Path, out_dir: 
             actions = np.zeros((T, N, agent.policy.action_space.shape[0]), dtype=np.float32)
             log_probs, values, rewards = (np.zeros((T, N), dtype=np.float32) for _ in range(3))
             dones = np.zeros((T, N), dtype=np.float32)
+            masks = np.zeros((T, *envs.masks.shape), dtype=np.uint8)
+            records = {name: np.zeros((T, *array.shape), dtype=array.dtype) for name, array in record.items()}
             finished: list[dict] = []
             for t in range(T):
                 if sde_every and t % sde_every == 0:
                     agent.reset_noise(N)
-                frames[t], measured[t] = envs.frames, envs.measured
-                sent = PredictedRays(perception.predict(envs.frames))
+                frames[t], measured[t], masks[t] = envs.frames, envs.measured, envs.masks
+                for name, array in record.items():
+                    records[name][t] = array
                 raw, values[t], log_probs[t], clipped = agent.sample(_observations(sent, envs.measured))
                 actions[t] = raw
                 step_rewards, step_dones, truncated_obs, ended = envs.step(clipped)
                 rewards[t] = step_rewards * agent.reward_scale
-                for k, obs in truncated_obs.items():  # bootstrap a time-limit cut with the critic
-                    tail = PredictedRays(perception.predict(obs["camera"][None]))
+                for k, (obs, yaw_rate) in truncated_obs.items():  # bootstrap a time-limit cut with the critic
+                    tail = PredictedRays(perception.rays([k], obs["camera"][None], obs["sonar"][None],
+                                                         np.array([yaw_rate]))[0])
                     rewards[t, k] += agent.gamma * agent.values(_observations(tail, obs["sonar"][None]))[0]
+                for k in np.flatnonzero(step_dones):
+                    perception.reset(k)
                 dones[t] = step_dones
                 finished += ended
-            last = agent.values(_observations(PredictedRays(perception.predict(envs.frames)), envs.measured))
+                sent, record = perceive()
+            last = agent.values(_observations(sent, envs.measured))
             advantages, returns = _advantages(rewards, values, dones, last, agent.gamma, agent.gae_lambda)
             steps_done += T * N
             batch = {name: array.reshape(T * N, *array.shape[2:]) for name, array in
-                     (("frames", frames), ("measured", measured), ("actions", actions), ("log_probs", log_probs),
-                      ("advantages", advantages), ("returns", returns))}
+                     (("frames", frames), ("measured", measured), ("masks", masks), ("actions", actions),
+                      ("log_probs", log_probs), ("advantages", advantages), ("returns", returns))}
+            flat_records = {name: array.reshape(T * N, *array.shape[2:]) for name, array in records.items()}
             stats = []
             for _ in range(config.n_epochs):
                 order = shuffle.permutation(T * N)
@@ -261,7 +300,8 @@ def train_coupled(agent_path: str | Path, perception_path: str | Path, out_dir: 
                     rows = order[start:start + config.batch_size]
                     stats.append(coupled_step(agent, perception, batch["frames"][rows], batch["measured"][rows],
                                               *(torch.as_tensor(batch[k][rows]) for k in
-                                                ("actions", "log_probs", "advantages", "returns"))))
+                                                ("actions", "log_probs", "advantages", "returns")),
+                                              batch["masks"][rows], {n: a[rows] for n, a in flat_records.items()}))
             entry = {"iteration": iteration, "steps": steps_done, **_evaluate(agent, perception, config),
                      "train_episode_mean_m": float(np.mean([e["distance_m"] for e in finished])) if finished else None,
                      "train_episodes": len(finished),

@@ -6,6 +6,7 @@ import torch
 
 from racing.agents.learner import AgentLearner, AgentUpdateConfig
 from racing.coupling.coupled import CoupledConfig, coupled_step
+from racing.coupling.perception_sides import RayCNNSide
 from racing.coupling.messages import PredictedRays, RaysGradient
 from racing.configuration import ConfigError, from_dict
 from racing.perception.sonarnet.learner import PerceptionLearner, PerceptionUpdateConfig
@@ -72,7 +73,7 @@ def test_handoff_gradient_equals_end_to_end_autograd_and_finite_differences(batc
     actions, old = _rollout(agent, perception, frames, measured)
     params = list(perception.model.parameters())
 
-    coupled_step(agent, perception, frames, measured, actions, old, advantages, returns)
+    coupled_step(agent, RayCNNSide(perception), frames, measured, actions, old, advantages, returns)
     handed_off = [p.grad.clone() for p in params]
     assert sum(float(g.abs().sum()) for g in handed_off) > 0
 
@@ -116,7 +117,7 @@ def test_supervised_term_adds_the_l2_gradient_to_the_rays_to_the_handoff(batch):
     actions, old = _rollout(agent, perception, frames, measured)
     params = list(perception.model.parameters())
 
-    stats = coupled_step(agent, perception, frames, measured, actions, old, advantages, returns)
+    stats = coupled_step(agent, RayCNNSide(perception), frames, measured, actions, old, advantages, returns)
     handed_off = [p.grad.clone() for p in params]
 
     rays = perception.model(torch.from_numpy(frames))
@@ -153,7 +154,7 @@ def test_each_side_updates_only_its_own_parameters(batch):
     actions, old = _rollout(agent, perception, frames, measured)
     cnn_before = [p.detach().clone() for p in perception.model.parameters()]
     agent_before = [p.detach().clone() for p in agent.policy.parameters()]
-    coupled_step(agent, perception, frames, measured, actions, old, advantages, returns)
+    coupled_step(agent, RayCNNSide(perception), frames, measured, actions, old, advantages, returns)
     assert all(torch.equal(a, b) for a, b in zip(cnn_before, perception.model.parameters()))  # its lr is 0
     assert any(not torch.equal(a, b) for a, b in zip(agent_before, agent.policy.parameters()))
 

@@ -37,7 +37,9 @@ class SegmenterUpdateConfig:
     weight_decay: float = 0.0  # AdamW's, decoupled from the gradient
     max_grad_norm: float = 1.0
     supervised_weight: float = 1.0  # of the cross-entropy to the true masks; 0 is the paper's Eq. 2 alone
-    oracle: OracleConfig = field(default_factory=OracleConfig)  # its scores, smoothing and ray casting
+    # the scores, smoothing and ray casting; its reduce mode is the hard Oracle's (the memory, the
+    # driver), while the soft rays always take the weighted mode, the one with a gradient
+    oracle: OracleConfig = field(default_factory=OracleConfig)
 
     def __post_init__(self) -> None:
         check_fields(self)
