@@ -34,8 +34,8 @@ racing evaluate --driver pixels --agent runs/sonar-agent-oracle-seed12/last.zip 
 # The report: dev and test, beside the shipped sonar agent on the same seeds.
 racing evaluate --driver sonar,pixels --tracks split:dev,split:test --episodes 2 --max-laps 1 --seed 0 \
     --json "$out/eval.json" --plot "$out/eval.png"
-racing telemetry --driver sonar,pixels --tracks meadow --seed 1 --out "$out/telemetry"
-racing telemetry --driver sonar,pixels --tracks silverstone --seed 0 --out "$out/telemetry"
+racing telemetry --max-laps 1 --driver sonar,pixels --tracks meadow --seed 1 --out "$out/telemetry"
+racing telemetry --max-laps 1 --driver sonar,pixels --tracks silverstone --seed 0 --out "$out/telemetry"
 # pace and infractions, driving on off the road (3-lap cap)
 racing evaluate --driver sonar,pixels --tracks all --episodes 2 --seed 0 --drive-on --json "$out/eval_drive_on.json"
 # its speed, module by module: pipelines/oracle.sh (racing bench-pixels --json models/oracle/bench.json)
