@@ -8,9 +8,8 @@
   the shipped driver's do, from each env's bird's-eye memory of the hard Oracle
   (:class:`~racing.perception.oracle.rays.OracleRays`); they carry no gradient. The in-view
   rays the agent acts on in the rollout are the soft ones, so that the rays of a frame are the
-  same in the rollout and in the update. They are not the hard rays the scoring driver reads
-  where scores lie between 0 and 1 (a kerb's 0.7, smoothed edges): there the product of many
-  samples' scores ends a soft ray before the hard cut's edge.
+  same in the rollout and in the update. They part from the hard rays the scoring driver reads
+  only where the map is unsure of a pixel near the cut.
 
 Per step a side gives the rays of some envs' frames and a record (arrays per env) that the
 update of those frames needs again; it is told when an env's episode ends.

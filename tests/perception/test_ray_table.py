@@ -100,6 +100,19 @@ def test_the_soft_cast_is_the_hard_cast_on_a_sharp_map_to_a_sample_step(half_wid
         assert abs(soft_m[ray] - hard_m[ray]) <= sample_step_m(caster, ray, hard_m[ray]), ray
 
 
+@pytest.mark.parametrize("config", [TRUTH_CONFIG, OracleConfig()], ids=["unsmoothed", "smoothed"])
+def test_the_soft_cast_is_within_a_metre_of_the_hard_cast_on_the_true_segmentation(config):
+    """Issue 44's goal on the stored frames: the median gap over the in-view rays the hard cast
+    measures (kerbs score 0.7 and must not end a soft ray early), and no ray apart by more
+    than half the range."""
+    hard = stored_caster().cast(truth_maps(STORED["masks"], config))
+    hard_m = np.where(hard.clear, 200.0, hard.range_m)
+    soft = stored_caster(kernel=config.kernel()).soft_cast(truth_maps(STORED["masks"], TRUTH_CONFIG))
+    gap = np.abs(soft.numpy() - hard_m)[~hard.open]
+    assert np.median(gap) <= 1.0
+    assert gap.max() < 100.0
+
+
 def test_the_soft_cast_folds_the_smoothing_in():
     kernel = OracleConfig().kernel()
     folded = stored_caster(kernel=kernel)
@@ -108,18 +121,21 @@ def test_the_soft_cast_folds_the_smoothing_in():
     torch.testing.assert_close(folded.soft_cast(maps), expected, rtol=1e-9, atol=1e-9)
 
 
-def test_the_soft_cast_reads_the_known_free_distance_by_hand():
-    """A map that is p everywhere: a ray reads d_0 + Σ Δd_k p^(k+1); clear rays go on to the range."""
+def test_the_soft_cast_reads_the_expected_first_crossing_by_hand():
+    """A map that is v everywhere: every pixel is cut to c = σ((v - cut)/τ), every sample reads c
+    and is drivable with chance q = σ((c - cut)/τ), so a ray reads Σ_k q^k (1 - q) d_k, plus
+    q^n times the range if it is clear, else its last sample's distance."""
     caster = RayCaster(CAMERA, UNIFORM_RAY_ANGLES_DEG)
-    p = 0.97
-    soft = caster.soft_cast(torch.full((1, 64, 64), p, dtype=torch.float64))[0].numpy()
+    cut, tau = caster.config.cut, caster.config.soft_temperature
+    sigmoid = lambda x: 1.0 / (1.0 + np.exp(-x))  # noqa: E731
+    q = sigmoid((sigmoid((0.55 - cut) / tau) - cut) / tau)
+    soft = caster.soft_cast(torch.full((1, 64, 64), 0.55, dtype=torch.float64))[0].numpy()
     for ray in np.flatnonzero(caster.in_view):
         d = caster.distance_m[ray][caster.known[ray]].astype(np.float64)
-        free = p ** np.arange(1, len(d) + 1)
-        expected = d[0] + (np.diff(d) * free[1:]).sum()
-        if np.isfinite(caster.reach_m[ray]):
-            expected += free[-1] * (caster.max_range_m - d[-1])
-        assert soft[ray] == pytest.approx(expected, rel=1e-5), ray
+        expected = (q ** np.arange(len(d)) * (1 - q) * d).sum()
+        expected += q ** len(d) * (caster.max_range_m if np.isfinite(caster.reach_m[ray]) else d[-1])
+        assert soft[ray] == pytest.approx(expected, rel=1e-9), ray
+    assert 0.2 < q ** caster.known.sum(-1).max() < 0.99  # the test spans both terms
 
 
 def test_the_soft_cast_gradient_matches_finite_differences():

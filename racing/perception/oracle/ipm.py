@@ -236,8 +236,8 @@ def sparse_rows(matrix: scipy.sparse.csr_matrix, dtype: torch.dtype) -> torch.Te
     """``matrix`` as a torch CSR tensor (its product with a dense tensor is differentiable in it)."""
     with warnings.catch_warnings():  # torch calls its CSR support beta, once a process; products are what is used
         warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
-        return torch.sparse_csr_tensor(torch.from_numpy(matrix.indptr.astype(np.int64)),
-                                       torch.from_numpy(matrix.indices.astype(np.int64)),
+        return torch.sparse_csr_tensor(torch.from_numpy(matrix.indptr.astype(np.int32)),
+                                       torch.from_numpy(matrix.indices.astype(np.int32)),
                                        torch.from_numpy(matrix.data).to(dtype), matrix.shape, check_invariants=False)
 
 
@@ -246,10 +246,14 @@ class RayCastConfig:
     cut: float = DRIVABLE_CUT  # a pixel scoring at least this is drivable
     candidate_step_m: float = 0.05  # the fine grid along each ray the samples are chosen from
     max_step_px: float = 0.5  # consecutive samples are at most this far apart in the image
+    # the soft cast's cut is a sigmoid of this width (in score units) instead of a step: 0.05 keeps
+    # its median gap to the hard cast at 0.6 m on the true segmentation's test frames (0.1 lets a
+    # kerb's 0.7 leak: 16 m; 0.01 is the hard cast, with gradients only on pixels at the cut)
+    soft_temperature: float = 0.05
 
     def __post_init__(self) -> None:
         check_fields(self)
-        positive(self, "candidate_step_m", "max_step_px")
+        positive(self, "candidate_step_m", "max_step_px", "soft_temperature")
         require(0.0 < self.cut < 1.0, "cut", f"must be in (0, 1), not {self.cut}")
 
 
@@ -308,13 +312,12 @@ class RayCaster:
         # their weights, a sparse matrix: a cast's reads are one sparse product
         self._samples = np.flatnonzero(self.known)
         self._read = read_matrix(row, col, self.known, shape).astype(np.float32)
-        self._soft_read = {dtype: sparse_rows(read_matrix(row, col, self.known, shape, kernel), dtype)
-                           for dtype in (torch.float32, torch.float64)}
         # a ray still drivable at its last sample in view is clear if it left the view past the
         # last ground row (an edge further out is beyond what the image resolves), open if it
         # left by a side
         self.reach_m = np.asarray(reach, dtype=np.float32)
         self.in_view = self.known.any(-1)  # rays with any sample in view
+        self._soft = {dtype: _SoftTables(self, kernel, dtype) for dtype in (torch.float32, torch.float64)}
 
     def _check(self, maps) -> None:
         if maps.ndim != 3 or tuple(maps.shape[1:]) != (self.camera.height_px, self.camera.width_px):
@@ -331,28 +334,65 @@ class RayCaster:
         return first_crossing(scores, np.broadcast_to(self.known, scores.shape), self.distance_m, self.reach_m)
 
     def soft_cast(self, score_maps: torch.Tensor) -> torch.Tensor:
-        """Expected free distance (N, R) in metres of each ray on unsmoothed maps (N, H, W) in
-        [0, 1], differentiable in them: the maps are read as the chance that each sample is
-        drivable, p_k (smoothed by the table's ``kernel``), and a ray's range is
-        ``d_0 + Σ_k Δd_k · Π_{j≤k} p_j``, the expected depth of volume rendering, from its
-        first sample in view on (the road below the image's bottom row is taken as free, as
-        :meth:`cast` takes it). A ray that leaves the view through the far limit adds the
-        chance it got there free times the rest of the sonar's range, where the hard cast
-        reads clear. On a sharp 0/1 map this is the hard cast to within a sample step. Rays
-        out of view read their first sample's distance: what they read comes from elsewhere.
+        """:meth:`cast` made differentiable in the maps: the expected range (N, R) in metres of
+        each ray on unsmoothed maps (N, H, W) in [0, 1].
+
+        Each step of the hard cast gets its soft counterpart, so that the two agree where the
+        maps are sure and part only where a pixel sits near the cut:
+
+        - the pixels the samples read are smoothed (the table's ``kernel``) and cut softly,
+          ``c = σ((m - cut) / τ)`` with ``τ`` the config's ``soft_temperature``;
+        - each sample reads them bilinearly, ``s_k``, and is drivable with chance
+          ``q_k = σ((s_k - cut) / τ)``;
+        - a ray's first crossing is at sample ``k`` with chance ``Π_{j<k} q_j · (1 - q_k)``,
+          and there it is the hard cast's linear crossing between samples ``k-1`` and ``k``;
+        - a ray that crosses nowhere reads as :meth:`cast` reads it: the sonar's range if it
+          left the view through the far limit (clear), else its last sample in view (open).
+
+        The range is the sum of these over the samples (the expected depth of volume rendering
+        over a soft first crossing). Rays out of view read their first sample's distance: what
+        they read comes from elsewhere. As ``τ`` goes to 0 this is the hard cast.
         """
         self._check(score_maps)
-        if score_maps.dtype not in self._soft_read:
+        if score_maps.dtype not in self._soft:
             raise ValueError(f"score maps must be float32 or float64, not {score_maps.dtype}")
-        read = (self._soft_read[score_maps.dtype] @ score_maps.flatten(1).T).T
-        p = torch.ones((len(score_maps), self.known.size), dtype=score_maps.dtype)
-        p = p.index_copy(1, torch.from_numpy(self._samples), read)
-        p = p.view(len(score_maps), *self.known.shape)
-        d = torch.from_numpy(self.distance_m).to(p.dtype)
-        step = torch.diff(d, dim=-1, prepend=d[:, :1])  # Δd_k = d_k - d_(k-1); 0 for the first and the padding
-        free = torch.cumprod(p, -1)
-        beyond = torch.from_numpy(np.where(np.isfinite(self.reach_m), self.max_range_m - self.distance_m[:, -1], 0.0))
-        return d[:, 0] + (step * free).sum(-1) + free[..., -1] * beyond.to(p.dtype)
+        tables = self._soft[score_maps.dtype]
+        cut, tau = self.config.cut, self.config.soft_temperature
+        pixels = torch.sigmoid((tables.smooth @ score_maps.flatten(1).T - cut) / tau)  # (U, N) soft-cut pixels
+        s = (tables.read @ pixels).T.reshape(len(score_maps), *self.known.shape)  # every sample's read
+        q = torch.where(tables.known, torch.sigmoid((s - cut) / tau), 1.0)
+        free = torch.cumprod(q, -1)  # Π_{j<=k} q_j
+        first = torch.cat([torch.ones_like(free[..., :1]), free[..., :-1]], -1) * (1.0 - q)
+        s_prev = torch.cat([s[..., :1], s[..., :-1]], -1)
+        fraction = ((s_prev - cut) / (s_prev - s).clamp_min(1e-6)).clamp(0.0, 1.0)
+        crossing = torch.where(tables.interpolate, tables.d_prev + fraction * tables.step, tables.d)
+        return (first * crossing).sum(-1) + free[..., -1] * tables.no_crossing
+
+
+class _SoftTables:
+    """:meth:`RayCaster.soft_cast`'s tables in one dtype: ``smooth`` (U, H·W) gives the smoothed
+    score of the U pixels the samples read (a plain pick without a kernel), ``read`` (R·S, U)
+    the samples' bilinear reads of them (none out of view); and per sample (R, S) its distance, the step from the one
+    before, whether a crossing there is interpolated, and per ray what it reads with no crossing."""
+
+    def __init__(self, caster: RayCaster, kernel, dtype: torch.dtype) -> None:
+        shape = (caster.camera.height_px, caster.camera.width_px)
+        columns = caster._read.tocsc()
+        used = np.flatnonzero(np.diff(columns.indptr) > 0)
+        row, col = (u.astype(np.float64) for u in np.divmod(used, shape[1]))
+        kernel = None if kernel is None else np.asarray(kernel, dtype=np.float64)
+        self.smooth = sparse_rows(read_matrix(row, col, np.ones(len(used), bool), shape, kernel), dtype)
+        every_sample = scipy.sparse.lil_matrix((caster.known.size, len(used)))  # rows of samples out of view stay empty
+        every_sample[caster._samples] = columns[:, used].tocsr()
+        self.read = sparse_rows(every_sample.tocsr().astype(np.float64), dtype)
+        self.known = torch.from_numpy(caster.known)
+        self.d = torch.from_numpy(caster.distance_m).to(dtype)
+        self.d_prev = torch.cat([self.d[:, :1], self.d[:, :-1]], -1)
+        self.step = self.d - self.d_prev
+        self.interpolate = self.known & torch.cat([torch.zeros_like(self.known[:, :1]), self.known[:, :-1]], -1)
+        last_known = np.where(caster.known, caster.distance_m, 0.0).max(-1)
+        self.no_crossing = torch.from_numpy(np.where(np.isfinite(caster.reach_m), caster.max_range_m,
+                                                     last_known)).to(dtype)
 
 
 @dataclass(frozen=True)

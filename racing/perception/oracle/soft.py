@@ -2,9 +2,10 @@
 
 Frames → segmenter logits → softmax → the weighted drivability reduce (the expected score, the
 only mode with a gradient in the logits) → the soft ray cast
-(:meth:`~racing.perception.oracle.ipm.RayCaster.soft_cast`, the expected free distance, with the
-Oracle's smoothing folded into its table). A loss on its rays reaches the segmenter's weights,
-which the hard Oracle's cut at 0.5 cannot pass on.
+(:meth:`~racing.perception.oracle.ipm.RayCaster.soft_cast`: the hard cast with its cuts made
+sigmoids, the expected first crossing, with the Oracle's smoothing folded into its table). A
+loss on its rays reaches the segmenter's weights, which the hard Oracle's cut at 0.5 cannot pass
+on; where the map is sure (the true segmentation) its rays are the hard ones to within a metre.
 
 Only the rays the camera sees are measured this way. The others (the sideways rays, which never
 enter the image, and any the caller marks, e.g. those the hard cast found open) are taken as
