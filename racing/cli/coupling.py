@@ -101,12 +101,15 @@ def train_coupled_command(
                f"{result.perception_path} ({result.wall_time_s / 60:.1f} min)")
 
 
-def _oracle_config(mode: str, t: float, cut: float, smoothing: float) -> OracleConfig:
+def _oracle_config(mode: str, t: float, cut: float, smoothing: float,
+                   soft_temperature: float = RayCastConfig.soft_temperature) -> OracleConfig:
     """The OracleConfig of evaluate-oracle's and plot-oracle's options, or one line and exit 2."""
     try:
-        return replace(OracleConfig(), mode=mode, t=t, smoothing_sigma_px=smoothing, rays=RayCastConfig(cut=cut))
+        return replace(OracleConfig(), mode=mode, t=t, smoothing_sigma_px=smoothing,
+                       rays=RayCastConfig(cut=cut, soft_temperature=soft_temperature))
     except ConfigError as err:
-        fail(f"--{err.key.replace('smoothing_sigma_px', 'smoothing').replace('rays.', '')}: {err.problem}")
+        flag = err.key.replace('smoothing_sigma_px', 'smoothing').replace('rays.', '').replace('_', '-')
+        fail(f"--{flag}: {err.problem}")
 
 
 MODE_HELP = "Reduce mode: threshold or weighted."
@@ -120,13 +123,17 @@ def evaluate_oracle_command(
     segmenter: Path = typer.Option(None, "--segmenter", help="Also score this segmenter's maps (a checkpoint or "
                                    "model folder; the true segmentation's one-hot, the upper bound, is always "
                                    "scored).", callback=perception_file),
-    sonarnet: Path = typer.Option(None, "--sonarnet", help="The ray CNN beside it; the shipped default by default.",
+    sonarnet: Path = typer.Option(None, "--sonarnet", help="The ray CNN beside it; by default the shipped one, where it was "
+                                  "trained for the data's ray angles.",
                                   callback=perception_file),
     mode: str = typer.Option("threshold", "--mode", help=MODE_HELP),
     t: float = typer.Option(0.5, "--t", help=T_HELP, callback=finite),
     cut: float = typer.Option(0.5, "--cut", help="A pixel scoring at least this is drivable for the rays.",
                               callback=finite),
     smoothing: float = typer.Option(1.0, "--smoothing", help=SMOOTHING_HELP, callback=finite),
+    soft_temperature: float = typer.Option(RayCastConfig.soft_temperature, "--soft-temperature",
+                                           help="The soft cast's sigmoid width around the cut, for its rays "
+                                           "beside the hard ones.", callback=finite),
     online_tracks: str = typer.Option("split:test", "--online-tracks", help="Tracks the out-of-view sources are "
                                       "driven on (the teacher on the true rays); '' to skip."),
     online_steps: int = typer.Option(300, "--online-steps", min=1, help="Steps driven per online track."),
@@ -138,13 +145,14 @@ def evaluate_oracle_command(
 ) -> None:
     """The Oracle scored: drivable-area IoU of its maps in both reduce modes and a threshold sweep,
     and the rays measured on them, per angle, beside SonarNet's on the same frames; the rays out of
-    the camera's view from each source (memory, head, parallel), driven."""
-    config = _oracle_config(mode, t, cut, smoothing)
+    the camera's view from each source (memory, head, parallel), driven; and the soft
+    (differentiable) cast's rays against the hard ones."""
+    config = _oracle_config(mode, t, cut, smoothing, soft_temperature)
     torch.set_num_threads(threads)
     with reported():
         tracks = parse_tracks(online_tracks) if online_tracks.strip() else []
         camera = SonarAgent.load(RAY_CNN_AGENT).env_config.camera  # the pixel pipeline's (and the data's)
-        report = oracle_report(data, split_name, config, camera, sonarnet or ray_cnn(), segmenter, tracks,
+        report = oracle_report(data, split_name, config, camera, sonarnet, segmenter, tracks,
                                online_steps, RAY_CNN_AGENT, seed_value)
     typer.echo(format_report(report))
     if json_out is not None:

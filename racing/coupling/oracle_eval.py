@@ -5,7 +5,7 @@ Two measurements:
 - :func:`score_frames`, on a dataset split's stored frames: the drivable-area IoU of the map
   in both reduce modes, its sweep over the threshold mode's ``t`` and the weighted mode's cut,
   and, per ray angle, the error of the rays measured on the map beside a SonarNet's on the same
-  frames. The probabilities are a segmenter checkpoint's, or the true segmentation's one-hot
+  frames, and the soft cast's rays (the differentiable Oracle's) beside the hard ones. The probabilities are a segmenter checkpoint's, or the true segmentation's one-hot
   (``source="truth"``: the upper bound of the map path, not a pixel result).
 - :func:`score_out_of_view`, in the env: the rays the camera cannot resolve, from each source
   (:data:`~racing.perception.oracle.rays.OUT_OF_VIEW`), on the same drive. Stored frames are two
@@ -52,6 +52,16 @@ def _maps(probabilities: torch.Tensor | None, data: PerceptionData, config: Orac
     return torch.cat([score_maps(probabilities[k:k + batch].float(), config) for k in range(0, len(data), batch)])
 
 
+def _soft_ranges(probabilities: torch.Tensor | None, data: PerceptionData, config: OracleConfig, camera,
+                 max_range_m: float, batch: int = 256) -> np.ndarray:
+    """The soft cast's ranges (N, R) in metres, on the maps the soft Oracle reads: the weighted
+    reduce, unsmoothed (the cast folds ``config``'s smoothing in)."""
+    caster = RayCaster(camera, data.ray_angles_deg, max_range_m, config.rays, kernel=config.kernel())
+    maps = _maps(probabilities, data, replace(config, mode="weighted", smoothing_sigma_px=0.0))
+    with torch.no_grad():
+        return torch.cat([caster.soft_cast(maps[k:k + batch].float()) for k in range(0, len(maps), batch)]).numpy()
+
+
 def score_frames(data: PerceptionData, probabilities: torch.Tensor | None, sonarnet_rays: np.ndarray | None,
                  config: OracleConfig, camera, max_range_m: float = 200.0) -> dict:
     """The IoU and ray report of one split; ``probabilities=None`` for the true segmentation."""
@@ -74,6 +84,7 @@ def score_frames(data: PerceptionData, probabilities: torch.Tensor | None, sonar
     oracle_m = np.where(cast.clear, max_range_m, cast.range_m)
     true_m = data.sonar * max_range_m
     measured = ~cast.open
+    soft_m = _soft_ranges(probabilities, data, config, camera, max_range_m)
     rays = []
     for k, angle in enumerate(data.ray_angles_deg):
         m = measured[:, k]
@@ -81,6 +92,8 @@ def score_frames(data: PerceptionData, probabilities: torch.Tensor | None, sonar
                "in_view": bool(m.mean() >= IN_VIEW_SHARE),
                "oracle_mae_m": float(np.abs(oracle_m[m, k] - true_m[m, k]).mean()) if m.any() else None,
                "oracle_clear_share": float(cast.clear[:, k].mean())}
+        row["soft_mae_m"] = float(np.abs(soft_m[m, k] - true_m[m, k]).mean()) if m.any() else None
+        row["soft_hard_median_gap_m"] = float(np.median(np.abs(soft_m[m, k] - oracle_m[m, k]))) if m.any() else None
         edge = m & ~cast.clear[:, k]  # the map shows the edge (not only open road to its last row)
         row["edge_share"] = float(edge.mean())
         row["oracle_edge_mae_m"] = float(np.abs(oracle_m[edge, k] - true_m[edge, k]).mean()) if edge.any() else None
@@ -96,8 +109,13 @@ def score_frames(data: PerceptionData, probabilities: torch.Tensor | None, sonar
         beats = [r["angle_deg"] for r in in_view if r["oracle_mae_m"] < r["sonarnet_mae_measured_m"]]
         beats_edge = [r["angle_deg"] for r in in_view if r["oracle_edge_mae_m"] is not None
                       and r["oracle_edge_mae_m"] < r["sonarnet_edge_mae_m"]]
+    in_view_rays = measured & caster.in_view
+    soft = {"temperature": config.rays.soft_temperature,
+            "median_gap_to_hard_m": float(np.median(np.abs(soft_m - oracle_m)[in_view_rays])),
+            "mae_m": float(np.abs(soft_m - true_m)[in_view_rays].mean()),
+            "hard_mae_m": float(np.abs(oracle_m - true_m)[in_view_rays].mean())}
     return {"frames": len(data), "drivable_cut": DRIVABLE_CUT, "iou": iou, "smoothed_sigma_px": 1.0,
-            "sweep": sweep, "rays": rays,
+            "sweep": sweep, "rays": rays, "soft_cast": soft,
             "in_view_angles": [r["angle_deg"] for r in in_view], "oracle_beats_sonarnet_at": beats,
             "oracle_beats_sonarnet_where_edge_seen_at": beats_edge}
 
@@ -155,25 +173,31 @@ def score_out_of_view(agent_path: str | Path, tracks: Sequence[str], steps: int,
     return {"tracks": list(tracks), "steps_per_track": steps, "seed": seed, "sources": sources, "rays": table}
 
 
-def oracle_report(data_dir: str | Path, split: str, config: OracleConfig, camera, sonarnet_path: str | Path,
+def oracle_report(data_dir: str | Path, split: str, config: OracleConfig, camera, sonarnet_path: str | Path | None,
                   segmenter_path: str | Path | None = None, online_tracks: Sequence[str] = (),
                   online_steps: int = 300, agent_path: str | Path | None = None, seed: int = 0) -> dict:
     """:func:`score_frames` for the true segmentation (``"truth"``) and, given one, a segmenter
-    (``"segmenter"``), beside the SonarNet at ``sonarnet_path``; with ``online_tracks``, also
-    :func:`score_out_of_view` (the agent at ``agent_path`` drives)."""
+    (``"segmenter"``), beside the SonarNet at ``sonarnet_path`` (None: the shipped one where it
+    was trained for the data's ray angles, else none); with ``online_tracks``, also
+    :func:`score_out_of_view` (the agent at ``agent_path`` drives; it needs a SonarNet for the head)."""
     from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception
     from racing.perception.common.dataset import load_split
     from racing.perception.segmentation.model import load_segmenter
     from racing.perception.sonarnet.train import predict
+    from racing.shipped import ray_cnn
 
     data = load_split(data_dir, split)
-    sonarnet, metadata = load_perception(sonarnet_path)
+    given = sonarnet_path is not None
+    sonarnet, metadata = load_perception(sonarnet_path if given else ray_cnn())
     angles = metadata.get("ray_angles_deg")
     if angles is not None and (len(angles) != len(data.ray_angles_deg) or not np.allclose(angles, data.ray_angles_deg)):
-        raise PerceptionCheckpointError(f"{sonarnet_path}: trained for ray angles {angles}; the data {data_dir} has "
-                                        f"{list(data.ray_angles_deg)}")
-    rays = predict(sonarnet, data.frames)
-    report = {"data": str(data_dir), "split": split, "sonarnet": str(sonarnet_path), "config": asdict(config),
+        if given:
+            raise PerceptionCheckpointError(f"{sonarnet_path}: trained for ray angles {angles}; the data {data_dir} "
+                                            f"has {list(data.ray_angles_deg)}")
+        sonarnet = None
+    rays = None if sonarnet is None else predict(sonarnet, data.frames)
+    sonarnet_label = None if sonarnet is None else str(sonarnet_path if given else ray_cnn())
+    report = {"data": str(data_dir), "split": split, "sonarnet": sonarnet_label, "config": asdict(config),
               "truth_smoothing_sigma_px": 0.0,  # oracle-truth's: see TRUTH_CONFIG
               "sources": {"truth": score_frames(data, None, rays, replace(config, smoothing_sigma_px=0.0), camera)}}
     segmenter = None
@@ -189,6 +213,10 @@ def oracle_report(data_dir: str | Path, split: str, config: OracleConfig, camera
     return report
 
 
+def _number(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
 def format_report(report: dict) -> str:
     """The report's tables as text: IoU per source and mode, then the ray error per angle."""
     lines = [f"{'source':>10} {'threshold':>10} {'thr+smooth':>10} {'weighted':>9} {'wtd+smooth':>10}"]
@@ -197,6 +225,8 @@ def format_report(report: dict) -> str:
         lines.append(f"{label:>10} {i['threshold']:>10.4f} {i['threshold_smoothed']:>10.4f} {i['weighted']:>9.4f} "
                      f"{i['weighted_smoothed']:>10.4f}")
     lines.append("drivable-area IoU (score >= 0.5 against road+marking+kerb); smoothing: Gaussian sigma 1 px")
+    if report["sonarnet"] is None:
+        lines.append("no SonarNet beside it: none was trained for the data's ray angles")
     header = f"{'angle':>6} {'SonarNet':>9}"
     for label in report["sources"]:
         header += f" {label + ': oracle vs SonarNet (share)':>36} {'edge seen: oracle vs SonarNet (share)':>38}"
@@ -208,14 +238,16 @@ def format_report(report: dict) -> str:
                   "full range), beside SonarNet on those frames, and on those where the map shows the edge"
               + ("; the out-of-view sources where the map leaves the ray open, driven" if oov else ""), header]
     for k, first in enumerate(next(iter(report["sources"].values()))["rays"]):
-        line = f"{first['angle_deg']:>6.0f} {first['sonarnet_mae_m']:>9.2f}"
+        line = f"{first['angle_deg']:>6.0f} {_number(first.get('sonarnet_mae_m')):>9}"
         for scored in report["sources"].values():
             r = scored["rays"][k]
-            text = "-" if r["oracle_mae_m"] is None else (f"{r['oracle_mae_m']:.2f} vs {r['sonarnet_mae_measured_m']:.2f} "
+            text = "-" if r["oracle_mae_m"] is None else (f"{r['oracle_mae_m']:.2f} vs "
+                                                          f"{_number(r.get('sonarnet_mae_measured_m'))} "
                                                           f"({r['measured_share']:.2f})")
             line += f" {text:>36}"
             text = "-" if r["oracle_edge_mae_m"] is None else (f"{r['oracle_edge_mae_m']:.2f} vs "
-                                                               f"{r['sonarnet_edge_mae_m']:.2f} ({r['edge_share']:.2f})")
+                                                               f"{_number(r.get('sonarnet_edge_mae_m'))} "
+                                                               f"({r['edge_share']:.2f})")
             line += f" {text:>38}"
         if oov:
             for source in oov["sources"]:
@@ -223,9 +255,14 @@ def format_report(report: dict) -> str:
                 line += f" {'-' if v is None else f'{v:.2f}':>16}"
         lines.append(line)
     for label, scored in report["sources"].items():
-        lines.append(f"{label}: beats SonarNet at {scored['oracle_beats_sonarnet_at']} of the in-view angles "
-                     f"{scored['in_view_angles']}; where its map shows the edge, at "
-                     f"{scored['oracle_beats_sonarnet_where_edge_seen_at']}")
+        soft = scored["soft_cast"]
+        lines.append(f"{label}: the soft cast (temperature {soft['temperature']:g}) is {soft['median_gap_to_hard_m']:.2f} m "
+                     f"from the hard one in the median over the in-view rays it measures; mean |error| soft "
+                     f"{soft['mae_m']:.2f} m, hard {soft['hard_mae_m']:.2f} m")
+        if report["sonarnet"] is not None:
+            lines.append(f"{label}: beats SonarNet at {scored['oracle_beats_sonarnet_at']} of the in-view angles "
+                         f"{scored['in_view_angles']}; where its map shows the edge, at "
+                         f"{scored['oracle_beats_sonarnet_where_edge_seen_at']}")
     return "\n".join(lines)
 
 

@@ -67,9 +67,13 @@ def test_oracle_commands_name_bad_inputs(uniform_dataset, tmp_path, args, names)
     assert line.startswith("error: ") and names in line, line
 
 
-def test_evaluate_oracle_refuses_a_cnn_of_other_rays(tiny_dataset):
-    result = runner.invoke(app, ["evaluate-oracle", "--data", str(tiny_dataset), "--online-tracks", ""])
+def test_evaluate_oracle_refuses_a_cnn_of_other_rays_and_goes_without_the_default_one(tiny_dataset):
+    result = runner.invoke(app, ["evaluate-oracle", "--data", str(tiny_dataset), "--online-tracks", "",
+                                 "--sonarnet", str(ray_cnn())])
     assert result.exit_code == 2 and "trained for ray angles" in result.output, result.output
+    result = runner.invoke(app, ["evaluate-oracle", "--data", str(tiny_dataset), "--online-tracks", ""])
+    assert result.exit_code == 0, result.output
+    assert "no SonarNet beside it" in result.output and "the soft cast (temperature 0.05) is" in result.output
 
 
 def test_evaluate_names_a_missing_segmenter():

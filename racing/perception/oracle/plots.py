@@ -93,9 +93,10 @@ def plot_oracle_report(report: dict, path: str | Path) -> None:
     width = 9.0 / n
     k = 0
     first = next(iter(report["sources"].values()))
-    sn = [r.get("sonarnet_mae_measured_m") or r.get("sonarnet_mae_m") for r in first["rays"]]
-    right.bar(angles + (k - n / 2 + 0.5) * width, sn, width, color="tab:gray",
-              label=f"SonarNet ({report['split']} frames; in view: those the oracle measures)")
+    if report["sonarnet"] is not None:
+        sn = [r.get("sonarnet_mae_measured_m") or r.get("sonarnet_mae_m") for r in first["rays"]]
+        right.bar(angles + (k - n / 2 + 0.5) * width, sn, width, color="tab:gray",
+                  label=f"SonarNet ({report['split']} frames; in view: those the oracle measures)")
     for label, scored in report["sources"].items():
         k += 1
         mae = [r["oracle_mae_m"] if r["in_view"] else np.nan for r in scored["rays"]]
