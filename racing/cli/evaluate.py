@@ -12,6 +12,7 @@ from racing.cli.options import (AGENT_HELP, PERCEPTION_HELP, RAY_HELP, agent_fil
                                 interrupt_note, perception_file, ray, reported, seed)
 from racing.coupling.drivers import DRIVERS, DriverOptions, driver_factories, driver_from_spec, loaded_paths, \
     parse_weightings
+from racing.perception.oracle.rays import RAY_CASTS
 from racing.evaluation.report import format_table, plot_distances, side_by_side, summarise, write_json
 from racing.evaluation.rollout import EpisodeCap
 from racing.evaluation.rollout import evaluate as run_evaluation
@@ -29,11 +30,22 @@ ENV_CONFIG_HELP = ("sonar with a plain stable-baselines3 zip: the env it was tra
                    "keys (an [env] table or the top level); racing/Track-v0's defaults otherwise.")
 
 
+RAY_CAST_HELP = ("pixels, oracle-truth: the Oracle's in-view rays, hard (the cut's first crossing, the default) "
+                 "or soft (the differentiable cast's expected crossing).")
+
+
+def ray_cast_option(value: str | None) -> str | None:
+    if value is not None and value not in RAY_CASTS:
+        fail(f"--ray-cast: {value!r} is not {' or '.join(RAY_CASTS)}")
+    return value
+
+
 def driver_options(agent: Path | None, perception: Path | None, weighting: str | None,
-                   env_config: Path | None) -> DriverOptions:
+                   env_config: Path | None, ray_cast: str | None) -> DriverOptions:
     with reported():
         return DriverOptions(agent=agent, perception=perception, weightings=parse_weightings(weighting),
-                             env_config=read_env_config(env_config) if env_config is not None else None)
+                             env_config=read_env_config(env_config) if env_config is not None else None,
+                             ray_cast=ray_cast)
 
 
 def evaluate(
@@ -42,6 +54,7 @@ def evaluate(
     perception: Path = typer.Option(None, "--perception", help=PERCEPTION_HELP, callback=perception_file),
     weighting: str = typer.Option(None, "--weighting", help=WEIGHTING_HELP),
     env_config: Path = typer.Option(None, "--env-config", help=ENV_CONFIG_HELP),
+    ray_cast: str = typer.Option(None, "--ray-cast", help=RAY_CAST_HELP, callback=ray_cast_option),
     tracks: str = typer.Option("split:dev,split:test", "--tracks",
                                help="all (the train, dev and test tracks, not the circuit pools), "
                                     "split:train|dev|val|test, track names or files, comma-separated."),
@@ -65,7 +78,7 @@ def evaluate(
 ) -> None:
     """Roll-out distance of drivers on tracks, like the paper's Table 1 (held-out tracks by default), with lap
     times against the car's reference lap (pace)."""
-    options = driver_options(agent, perception, weighting, env_config)
+    options = driver_options(agent, perception, weighting, env_config, ray_cast)
     with reported():
         factories = driver_factories(driver, options)
         sources = parse_tracks(tracks)
@@ -109,6 +122,7 @@ def telemetry(
     perception: Path = typer.Option(None, "--perception", help=PERCEPTION_HELP, callback=perception_file),
     weighting: str = typer.Option(None, "--weighting", help=WEIGHTING_HELP),
     env_config: Path = typer.Option(None, "--env-config", help=ENV_CONFIG_HELP),
+    ray_cast: str = typer.Option(None, "--ray-cast", help=RAY_CAST_HELP, callback=ray_cast_option),
     tracks: str = typer.Option(None, "--tracks", help="Tracks as for evaluate: names, files, split:NAME, all."),
     seed_value: int = typer.Option(0, "--seed", help="evaluate's --seed.", callback=seed),
     episode: int = typer.Option(0, "--episode", min=0, help="Which of evaluate's episodes (its seed is --seed + "
@@ -129,7 +143,7 @@ def telemetry(
         return
     if tracks is None or out is None:
         fail(f"{'--tracks' if tracks is None else '--out'}: required (racing telemetry --tracks T --out DIR)")
-    options = driver_options(agent, perception, weighting, env_config)
+    options = driver_options(agent, perception, weighting, env_config, ray_cast)
     with reported():
         factories = driver_factories(driver, options)
         sources = parse_tracks(tracks)

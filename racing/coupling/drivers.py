@@ -26,7 +26,7 @@ from pathlib import Path
 
 from racing.agents.sb3_zip import load_agent
 from racing.agents.sweep import TRUE_SONAR, SweepDriving
-from racing.coupling.oracle_driver import OracleDriver
+from racing.coupling.oracle_driver import TRUTH_CONFIG, OracleDriver
 from racing.coupling.oracle_training import train_on_oracle_rays
 from racing.coupling.pixel_driver import PixelDriver, load_pixel_driver
 from racing.envs.track_env import TrackEnvConfig
@@ -49,12 +49,14 @@ class DriverOptions:
     perception: Path | None = None  # --perception
     weightings: tuple[str, ...] = ()  # --weighting
     env_config: TrackEnvConfig | None = None  # --env-config
+    ray_cast: str | None = None  # --ray-cast
 
     def given(self) -> list[str]:
         return [f.name for f in fields(self) if getattr(self, f.name) not in (None, ())]
 
 
-FLAGS = {"agent": "--agent", "perception": "--perception", "weightings": "--weighting", "env_config": "--env-config"}
+FLAGS = {"agent": "--agent", "perception": "--perception", "weightings": "--weighting", "env_config": "--env-config",
+         "ray_cast": "--ray-cast"}
 
 
 @dataclass(frozen=True)
@@ -69,10 +71,15 @@ def _sonar(o: DriverOptions) -> dict[str, partial]:
     return {"sonar": partial(load_agent, checkpoint_in(o.agent or SONAR_AGENT, "agent.zip"), o.env_config)}
 
 
+def _ray_cast(o: DriverOptions) -> dict:
+    """The keyword a ``--ray-cast`` adds (none without it, so the factory stays the default's)."""
+    return {} if o.ray_cast is None else {"ray_cast": o.ray_cast}
+
+
 def _pixels(o: DriverOptions) -> dict[str, partial]:
     agent = None if o.agent is None else checkpoint_in(o.agent, "agent.zip")
     return {"pixels": partial(load_pixel_driver, agent, checkpoint_in(o.perception or SEGMENTER,
-                                                                      "perception.safetensors"))}
+                                                                      "perception.safetensors"), **_ray_cast(o))}
 
 
 def _ray_cnn(o: DriverOptions) -> dict[str, partial]:
@@ -87,20 +94,21 @@ def _coupled(o: DriverOptions) -> dict[str, partial]:
 
 
 def _oracle_truth(o: DriverOptions) -> dict[str, partial]:
+    config = {} if o.ray_cast is None else {"config": replace(TRUTH_CONFIG, ray_cast=o.ray_cast)}
     return {"oracle-truth": partial(OracleDriver.load, checkpoint_in(o.agent or PIXEL_PIPELINE_AGENT, "agent.zip"),
-                                    None)}
+                                    None, **config)}
 
 
 DRIVERS = {kind.name: kind for kind in (
     DriverKind("sonar", "the sonar agent on the true rays", ("agent", "env_config"), _sonar),
     DriverKind("pixels", "the shipped pixel pipeline: the segmenter, the Oracle's rays on its map, the "
-               "pixel-pipeline agent (or any perception checkpoint with its default agent)", ("agent", "perception"),
-               _pixels),
+               "pixel-pipeline agent (or any perception checkpoint with its default agent)",
+               ("agent", "perception", "ray_cast"), _pixels),
     DriverKind("ray-cnn", "a shipped ray CNN (SonarNet) of a loss weighting and the agent it was trained for",
                ("agent", "weightings"), _ray_cnn),
     DriverKind("coupled", "the shipped coupled pair (agent and ray CNN retrained together)", (), _coupled),
-    DriverKind("oracle-truth", "the Oracle on the true segmentation (a diagnostic: no segmenter)", ("agent",),
-               _oracle_truth),
+    DriverKind("oracle-truth", "the Oracle on the true segmentation (a diagnostic: no segmenter)",
+               ("agent", "ray_cast"), _oracle_truth),
 )}
 
 

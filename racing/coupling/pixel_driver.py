@@ -18,6 +18,7 @@ import numpy as np
 
 from racing.agents.policy import SonarAgent
 from racing.coupling.oracle_driver import OracleDriver
+from racing.perception.oracle.rays import OracleConfig
 from racing.perception.common.checkpoint import PerceptionCheckpointError, load_perception, read_perception_metadata
 from racing.perception.common.encoder import fused_for_inference
 from racing.perception.sonarnet.model import SonarNet
@@ -60,10 +61,15 @@ class PixelDriver:
         return self.agent.act(observation, info)
 
 
-def load_pixel_driver(agent_path: str | Path | None, perception_path: str | Path):
-    """The pixel driver of a perception checkpoint: a segmenter drives through the Oracle, a ray
-    CNN through its predicted rays. ``agent_path=None``: the pixel pipeline's agent on a
-    segmenter's rays, the agent the ray CNNs were trained for on a CNN's."""
+def load_pixel_driver(agent_path: str | Path | None, perception_path: str | Path, ray_cast: str | None = None):
+    """The pixel driver of a perception checkpoint: a segmenter drives through the Oracle (its
+    in-view rays by ``ray_cast``, hard by default), a ray CNN through its predicted rays.
+    ``agent_path=None``: the pixel pipeline's agent on a segmenter's rays, the agent the ray
+    CNNs were trained for on a CNN's."""
     if is_segmenter(read_perception_metadata(perception_path)):
-        return OracleDriver.load(agent_path or PIXEL_PIPELINE_AGENT, perception_path)
+        config = OracleConfig() if ray_cast is None else OracleConfig(ray_cast=ray_cast)
+        return OracleDriver.load(agent_path or PIXEL_PIPELINE_AGENT, perception_path, config)
+    if ray_cast is not None:
+        raise PerceptionCheckpointError(f"--ray-cast: {perception_path} is a ray CNN, which regresses its rays; "
+                                        "the Oracle's cast is for segmenters")
     return PixelDriver.load(agent_path or RAY_CNN_AGENT, perception_path)

@@ -1,5 +1,7 @@
 """The Oracle's rays in the env: measured on the true segmentation, beside the true sonar."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from gymnasium.wrappers import TimeLimit
@@ -8,7 +10,7 @@ from racing.agents.policy import SonarAgent
 from racing.coupling.oracle_driver import TRUTH_CONFIG, OracleDriver, OracleSonar
 from racing.envs.track_env import TrackEnv
 from racing.perception.common.checkpoint import PerceptionCheckpointError
-from racing.perception.oracle.rays import OracleConfig
+from racing.perception.oracle.rays import OracleConfig, OracleRays, truth_maps
 from racing.shipped import RAY_CNN_AGENT
 
 
@@ -41,6 +43,25 @@ def test_oracle_truth_rays_follow_the_true_sonar(agent):
     near = np.r_[5:8, 11:14]  # ±20..40°: measured on this frame's map
     assert np.median(error[:, sideways]) < 0.4, error[:, sideways].mean(0)
     assert np.median(error[:, near]) < 0.8, error[:, near].mean(0)
+
+
+def test_the_soft_ray_cast_reads_the_soft_cast_where_the_hard_one_measures(agent):
+    """``ray_cast="soft"``: the in-view rays are the soft cast's on the same map, the open ones
+    (left to the memory) stay as the hard path gives them."""
+    env = TrackEnv("meadow", observation="both", config=agent.env_config.for_evaluation(1))
+    _, info = env.reset(seed=0)
+    c = agent.env_config
+    maps = truth_maps(info["segmentation"][None], TRUTH_CONFIG)
+    angles = env.ray_angles_deg
+    hard = OracleRays(c.camera, angles, c.max_range_m, TRUTH_CONFIG)
+    soft = OracleRays(c.camera, angles, c.max_range_m, replace(TRUTH_CONFIG, ray_cast="soft"))
+    hard_rays, soft_rays = (oracle.rays(maps, (0.0, 0.0, 0.0), 0.05) for oracle in (hard, soft))
+    measured = ~hard.caster.cast(maps).open[0]
+    expected = hard.caster.soft_cast(maps.float())[0].numpy() / c.max_range_m
+    np.testing.assert_allclose(soft_rays[measured], np.clip(expected[measured], 0, 1), atol=1e-6)
+    np.testing.assert_array_equal(soft_rays[~measured], hard_rays[~measured])
+    assert measured.sum() >= 9
+    env.close()
 
 
 def test_the_head_needs_a_ray_cnn():

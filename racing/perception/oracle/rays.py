@@ -33,6 +33,7 @@ from racing.perception.oracle.scores import MODES, DrivabilityScores, gaussian_k
 from racing.sim.sensors import CameraConfig
 
 OUT_OF_VIEW = ("memory", "head", "parallel")
+RAY_CASTS = ("hard", "soft")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,7 @@ class OracleConfig:
     t: float = 0.5  # the threshold mode's confidence
     smoothing_sigma_px: float = 1.0  # > 0: Gaussian kernel smoothing of this sigma (5×5 up to 1 px, 4 sigma wide beyond); 0: none
     out_of_view: str = "memory"  # where open rays come from: memory, head or parallel
+    ray_cast: str = "hard"  # the in-view rays: the hard cut's first crossing, or the soft cast's expected one
     scores: DrivabilityScores = field(default_factory=DrivabilityScores)
     rays: RayCastConfig = field(default_factory=RayCastConfig)
     memory: GroundMemoryConfig = field(default_factory=GroundMemoryConfig)
@@ -60,6 +62,7 @@ class OracleConfig:
                 f"{self.smoothing_sigma_px}")
         require(self.out_of_view in OUT_OF_VIEW, "out_of_view",
                 f"must be one of {', '.join(OUT_OF_VIEW)}, not {self.out_of_view!r}")
+        require(self.ray_cast in RAY_CASTS, "ray_cast", f"must be one of {', '.join(RAY_CASTS)}, not {self.ray_cast!r}")
 
     def kernel(self) -> torch.Tensor | None:
         if self.smoothing_sigma_px == 0.0:
@@ -138,6 +141,10 @@ class OracleRays:
         cast = self.caster.cast(score_map)
         readings = np.where(cast.clear, self.max_range_m, cast.range_m)[0]
         open_ = cast.open[0]
+        if self.config.ray_cast == "soft":  # the open rays stay the hard cast's, for the memory below
+            with torch.no_grad():
+                soft = self.caster.soft_cast(torch.as_tensor(np.asarray(score_map, dtype=np.float32)))[0].numpy()
+            readings = np.where(open_, readings, soft)
         if open_.any() or self.memory is not None:
             readings = np.where(open_, self._out_of_view(cast, score_map, motion, dt_s, frames, open_), readings)
         self._last_motion = motion
