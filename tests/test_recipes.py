@@ -280,3 +280,15 @@ def test_options_override_a_recipe_and_none_leaves_its_value():
     coupled = CoupledConfig.from_toml(PIPELINES / "coupled.toml", {"perception.supervised_weight": 0.5})
     assert coupled.perception.supervised_weight == 0.5 and coupled.perception.learning_rate == 1e-5
     assert with_overrides({"a": {"b": 1}}, {"a.b": 2, "c": None}) == {"a": {"b": 2}}
+
+
+@pytest.mark.parametrize("half, ce", [("segmenter_half_pretrain.toml", "segmenter_ce_pretrain.toml"),
+                                      ("segmenter_half.toml", "segmenter_ce.toml")])
+def test_the_half_width_recipes_are_segmenter_ce_s_at_half_the_width_on_one_thread(half, ce):
+    from dataclasses import replace
+
+    from racing.perception.segmentation.model import SegNetConfig
+
+    thin = training_config(PIPELINES / half)
+    assert thin.model == SegNetConfig(encoder_channels=(8, 16, 32, 64), bottleneck_channels=128)
+    assert replace(thin, model=SegNetConfig()) == replace(training_config(PIPELINES / ce), torch_threads=1)
