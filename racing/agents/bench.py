@@ -8,7 +8,8 @@ timed by wrapping the methods that do them: track resets and env steps (``TrackE
 (``train``). What is left (vec-env and wrapper overhead, the rollout buffer, advantages, reward
 normalisation) is "rest". Building the envs and the pool is "setup", counted in the total. With
 ``env_processes`` > 1 the envs step in other processes too, so "step" is the time this process
-waits for a vector step (the resets at episode ends in it), and "reset" the first reset alone.
+waits for a vector step (the resets at episode ends in it), and "reset" the first reset alone;
+so it is too where a group wrapper perceives the envs' frames (its perception is in "step").
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import torch
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from racing.agents.config import AgentConfig
-from racing.agents.train import build_model, check_train_tracks, make_train_vec_env
+from racing.agents.train import TrainingEnvs, build_model, check_train_tracks, make_train_vec_env
 from racing.timing import Timed, peak_rss_mb
 
 PARTS = ("setup", "reset", "step", "policy", "update", "rest")
@@ -62,26 +63,27 @@ class _CountedDones(Timed):
         return result
 
 
-def bench_training(config: AgentConfig, steps: int) -> TrainBenchResult:
-    """Train ``config`` from step 0 for ``steps`` steps (rounded up to whole rollouts, as PPO does)."""
+def bench_training(config: AgentConfig, steps: int, envs: TrainingEnvs = TrainingEnvs()) -> TrainBenchResult:
+    """Train ``config`` from step 0 for ``steps`` steps (rounded up to whole rollouts, as PPO does),
+    the training envs built by ``envs`` (what they sense)."""
     config = replace(config, total_steps=steps)
     check_train_tracks(config)
     torch.set_num_threads(config.torch_threads)
     totals = dict.fromkeys(PARTS, 0.0)
     counts = {"reset": 0}
     start = time.perf_counter()
-    vec_env = make_train_vec_env(config)
+    vec_env = make_train_vec_env(config, envs)
     model = build_model(config, vec_env)
     totals["setup"] = time.perf_counter() - start
-    envs = vec_env.venv if isinstance(vec_env, VecNormalize) else vec_env
-    if isinstance(envs, DummyVecEnv):
-        for env in envs.envs:
+    stepped = vec_env.venv if isinstance(vec_env, VecNormalize) else vec_env
+    if isinstance(stepped, DummyVecEnv):
+        for env in stepped.envs:
             base = env.unwrapped
             base.reset = _Counted(base.reset, totals, "reset", counts)
             base.step = Timed(base.step, totals, "step")
     else:
-        envs.reset = _Counted(envs.reset, totals, "reset", counts)
-        envs.step_wait = _CountedDones(envs.step_wait, totals, "step", counts)
+        stepped.reset = _Counted(stepped.reset, totals, "reset", counts)
+        stepped.step_wait = _CountedDones(stepped.step_wait, totals, "step", counts)
     model.policy.forward = Timed(model.policy.forward, totals, "policy")  # the rollouts' forward; updates use evaluate_actions
     model.train = Timed(model.train, totals, "update")
     model.learn(total_timesteps=steps, progress_bar=False)

@@ -41,7 +41,7 @@ from racing.agents.checkpoint import copy_checkpoint
 from racing.agents.config import AgentConfig
 from racing.agents.policy import SonarAgent
 from racing.agents.select import CheckpointScore, best_checkpoint, score_checkpoints
-from racing.agents.train import check_resume, check_train_tracks, train_agent
+from racing.agents.train import TrainingEnvs, TrainingResult, check_resume, check_train_tracks, train_agent
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, from_dict, non_negative, positive, require, to_dict
 from racing.errors import RacingError
@@ -58,11 +58,15 @@ class SweepDriving:
     for Ray workers)."""
 
     name: str  # recorded in sweep.json: a re-run must drive the same way
-    train: Callable  # as train_agent(config, out, resume, progress=...)
+    envs: TrainingEnvs  # what the training envs sense
     make_driver: Callable[[Path], Driver]  # a checkpoint's path to its driver, as for score_checkpoints
 
+    def train(self, config: AgentConfig, out_dir: str | Path, resume: str | Path | None = None,
+              progress: bool = True) -> TrainingResult:
+        return train_agent(config, out_dir, resume, progress, self.envs)
 
-TRUE_SONAR = SweepDriving("true", train_agent, SonarAgent.load)
+
+TRUE_SONAR = SweepDriving("true", TrainingEnvs(), SonarAgent.load)
 
 
 class SweepError(RacingError, ValueError):

@@ -31,7 +31,7 @@ from racing.agents.checkpoint import (CheckpointError, describe, parameters_fini
                                       read_metadata, restore_weights, save_checkpoint)
 from racing.agents.config import AgentConfig, ConfigError
 from racing.agents.policy import SonarAgent, policy_class, policy_kwargs
-from racing.envs.vector import GroupedVecEnv
+from racing.envs.vector import GroupedVecEnv, GroupWrapper
 from racing.errors import TrainingDiverged
 from racing.evaluation.rollout import EpisodeCap, evaluate
 from racing.tracks.catalog import resolve_source
@@ -78,11 +78,26 @@ def sonar_train_env(tracks: list[str], config: AgentConfig):
     return racing.make_env(track=tracks, observation="sonar", config=config.env, max_episode_steps=config.episode_steps)
 
 
-def make_train_vec_env(config: AgentConfig, make_env: TrainEnvFactory = sonar_train_env):
+@dataclass(frozen=True)
+class TrainingEnvs:
+    """What the training envs sense. ``make_env(tracks, config)`` builds each env; ``wrap_group``,
+    if given, wraps each process's ``DummyVecEnv`` of them where it steps (a picklable
+    :data:`~racing.envs.vector.GroupWrapper`), so that perception over every env's frame runs as
+    one batch a step per process. The learner sees the sonar vector either way."""
+
+    make_env: TrainEnvFactory = sonar_train_env
+    wrap_group: GroupWrapper | None = None
+
+
+def make_train_vec_env(config: AgentConfig, envs: TrainingEnvs = TrainingEnvs()):
     """The training envs, stepped in ``env_processes`` processes; with ``normalize_reward`` the
     rewards (never the observations) are scaled."""
-    env_fns = [lambda tracks=tracks: Monitor(make_env(tracks, config)) for tracks in track_sources_per_env(config)]
-    vec_env = DummyVecEnv(env_fns) if config.env_processes == 1 else GroupedVecEnv(env_fns, config.env_processes)
+    env_fns = [lambda tracks=tracks: Monitor(envs.make_env(tracks, config)) for tracks in track_sources_per_env(config)]
+    if config.env_processes > 1:
+        vec_env = GroupedVecEnv(env_fns, config.env_processes, wrap_group=envs.wrap_group)
+    else:
+        vec_env = DummyVecEnv(env_fns)
+        vec_env = vec_env if envs.wrap_group is None else envs.wrap_group(vec_env)
     vec_env.seed(config.seed)
     if config.normalize_reward:
         vec_env = VecNormalize(vec_env, norm_obs=False, norm_reward=True, gamma=config.gamma)
@@ -239,19 +254,19 @@ def resumed_model(config: AgentConfig, vec_env, resume: Path, metadata: dict):
 
 
 def train_agent(config: AgentConfig, out_dir: str | Path, resume: str | Path | None = None,
-                progress: bool = True, make_env: TrainEnvFactory = sonar_train_env) -> TrainingResult:
+                progress: bool = True, envs: TrainingEnvs = TrainingEnvs()) -> TrainingResult:
     """Train (or resume) an agent per ``config``; checkpoints and logs go to ``out_dir``.
 
-    ``make_env(tracks, config)`` builds each training env: one whose observation is the sonar
-    vector (``config.env``'s rays and speeds), measured as the caller likes (the coupling layer
-    trains on rays measured from pixels this way). Evaluation always drives the true sonar."""
+    ``envs`` builds the training envs: their observation is the sonar vector (``config.env``'s
+    rays and speeds), measured as the caller likes (the coupling layer trains on rays measured
+    from pixels this way). Evaluation always drives the true sonar."""
     out_dir = Path(out_dir)
     check_train_tracks(config)
     metadata = None if resume is None else check_resume(config, Path(resume))
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.torch_threads)
     started = time.perf_counter()
-    vec_env = make_train_vec_env(config, make_env)
+    vec_env = make_train_vec_env(config, envs)
     best_mean, best_time = None, None
     if resume is not None:
         model = resumed_model(config, vec_env, Path(resume), metadata)

@@ -33,12 +33,14 @@ def bench(
                                "0, split into setup, reset, step, policy, update and rest (all cores)."),
     config: Path = typer.Option(Path("pipelines/sonar_agent.toml"), "--config",
                                 help="--train: the recipe (AgentConfig TOML); the shipped agent's by default."),
+    source: str = typer.Option("true", "--sonar-source", help=f"--train: what the training envs' rays are, as for "
+                               f"train-agent: {SONAR_SOURCE_HELP}.", callback=sonar_source_option),
 ) -> None:
     """Env steps per second and real-time factor on one core, and where the time goes; with
     --train, training steps per second of a recipe."""
     with reported():
         if train:
-            report_training(config, steps or 131_072, log=typer.echo)
+            report_training(config, steps or 131_072, sonar_source(source), log=typer.echo)
         else:
             report_env([m.strip() for m in modes.split(",") if m.strip()], track, steps or 10_000, repeats,
                        seed_value, log=typer.echo)
@@ -56,7 +58,8 @@ def train_agent(
     resume: Path = typer.Option(None, "--resume", help=f"{AGENT_HELP} to continue from up to the total steps.",
                                 callback=agent_file),
     source: str = typer.Option("true", "--sonar-source", help=f"What the training envs' rays are: {SONAR_SOURCE_HELP}"
-                               "; oracle renders every step.", callback=sonar_source_option),
+                               "; oracle and pixels render every step (pixels segments each process's envs in one batch: "
+                               "set env_processes = 2 in the recipe for both cores).", callback=sonar_source_option),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Train a sonar agent (stable-baselines3 PPO or A2C) on the train tracks, headless."""
@@ -93,7 +96,8 @@ def select_agent(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     ray_address: str = typer.Option(None, "--ray", help=RAY_HELP, callback=ray),
     source: str = typer.Option("true", "--sonar-source", help=f"The rays each checkpoint drives on while scored: "
-                               f"{SONAR_SOURCE_HELP}; oracle drives as --driver pixels.", callback=sonar_source_option),
+                               f"{SONAR_SOURCE_HELP}; oracle and pixels drive as --driver pixels.",
+                               callback=sonar_source_option),
 ) -> None:
     """Score agent checkpoints on selection tracks and keep the best (highest mean distance)."""
     with reported():
@@ -127,8 +131,8 @@ def sweep(
     ray_address: str = typer.Option(None, "--ray", help=RAY_HELP, callback=ray),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the trials as they finish."),
     source: str = typer.Option("true", "--sonar-source", help=f"The rays the seeds train on and their checkpoints "
-                               f"are scored on: {SONAR_SOURCE_HELP}; oracle, for the pixel pipeline's agent, scores "
-                               "them driving as --driver pixels.", callback=sonar_source_option),
+                               f"are scored on: {SONAR_SOURCE_HELP}; oracle and pixels, for the pixel pipeline's agent, "
+                               "score them driving as --driver pixels.", callback=sonar_source_option),
     resume: Path = typer.Option(None, "--resume", help=f"{AGENT_HELP} every seed fine-tunes to the recipe's total "
                                 "steps (as train-agent --resume).", callback=agent_file),
 ) -> None:

@@ -28,8 +28,8 @@ RAY_HELP = ("Run on Ray: auto (a new local instance, or the cluster in RAY_ADDRE
 AGENT_HELP = "An agent checkpoint (or its model folder)"
 PERCEPTION_HELP = ("pixels: any perception checkpoint or model folder instead of the shipped segmenter (a "
                    "segmenter drives through the Oracle, a ray CNN through its rays).")
-SONAR_SOURCE_HELP = ("true (the sonar) or oracle (the Oracle's rays on the camera's segmentation, as the pixel "
-                     "pipeline measures them)")
+SONAR_SOURCE_HELP = ("true (the sonar), oracle (the Oracle's rays on the camera's true segmentation) or pixels "
+                     "(the Oracle's rays on the shipped segmenter's map: the rays --driver pixels drives on)")
 
 
 def fail(message: str) -> NoReturn:

@@ -27,7 +27,7 @@ from pathlib import Path
 from racing.agents.sb3_zip import load_agent
 from racing.agents.sweep import TRUE_SONAR, SweepDriving
 from racing.coupling.oracle_driver import OracleDriver
-from racing.coupling.oracle_training import train_on_oracle_rays
+from racing.coupling.oracle_training import ORACLE_TRAINING, PIXEL_TRAINING
 from racing.coupling.pixel_driver import PixelDriver, load_pixel_driver
 from racing.envs.track_env import TrackEnvConfig
 from racing.errors import RacingError
@@ -177,15 +177,20 @@ def checkpoint_driver(kind: str, path: str | Path) -> Driver:
     return one_driver(kind, DriverOptions(agent=Path(path)))[1]()
 
 
-PIXEL_SOURCE = SweepDriving("oracle", train_on_oracle_rays, partial(checkpoint_driver, "pixels"))
-"""``--sonar-source oracle``: trained on the Oracle's rays, each checkpoint scored driving as ``pixels``."""
+ORACLE_SOURCE = SweepDriving("oracle", ORACLE_TRAINING, partial(checkpoint_driver, "pixels"))
+"""``--sonar-source oracle``: trained on the Oracle's rays on the true segmentation, each
+checkpoint scored driving as ``pixels``."""
+PIXELS_SOURCE = SweepDriving("pixels", PIXEL_TRAINING, partial(checkpoint_driver, "pixels"))
+"""``--sonar-source pixels``: trained on the rays ``--driver pixels`` drives on (the Oracle on the
+shipped segmenter's map), each checkpoint scored driving as ``pixels``."""
 
-SONAR_SOURCES: dict[str, SweepDriving] = {TRUE_SONAR.name: TRUE_SONAR, PIXEL_SOURCE.name: PIXEL_SOURCE}
-"""``--sonar-source`` of train-agent, select-agent and sweep: what the agent's rays are while it
-trains (``train``) and while its checkpoints are scored (``make_driver``)."""
+SONAR_SOURCES: dict[str, SweepDriving] = {source.name: source for source in (TRUE_SONAR, ORACLE_SOURCE, PIXELS_SOURCE)}
+"""``--sonar-source`` of train-agent, select-agent, sweep and bench --train: what the agent's rays
+are while it trains (``envs``) and while its checkpoints are scored (``make_driver``)."""
 
 
 def sonar_source(name: str) -> SweepDriving:
     if name not in SONAR_SOURCES:
-        raise DriverError(f"--sonar-source: {name!r} is not {' or '.join(SONAR_SOURCES)}")
+        raise DriverError(f"--sonar-source: {name!r} is not {', '.join(list(SONAR_SOURCES)[:-1])} or "
+                          f"{list(SONAR_SOURCES)[-1]}")
     return SONAR_SOURCES[name]

@@ -382,6 +382,7 @@ class TrackEnv(gym.Env):
             "speed_mps": self.car.speed,
             "vx_mps": s.vx,
             "vy_mps": s.vy,
+            "yaw_rate_rps": s.r,  # a gyro's reading: with the speeds, the car's odometry
             "angle_rad": pose.angle_rad,
             "track_pos": pose.track_pos,
             "lateral_m": pose.lateral_m,

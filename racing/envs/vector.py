@@ -11,6 +11,10 @@ Each env sees exactly the calls it would see in one ``DummyVecEnv`` of all of th
 seeds, the same resets at episode ends), so a run gives the same numbers, bit for bit, as
 ``DummyVecEnv`` over the same env factories. It is a standard ``VecEnv``: any stable-baselines3
 learner, ``VecNormalize`` or RL Zoo takes it.
+
+``wrap_group`` wraps each group's ``DummyVecEnv`` where it steps (a ``VecEnvWrapper``, built in
+the group's process): work that is cheaper over a batch, such as a segmenter over every env's
+frame, then runs once a step per process, on that process's core.
 """
 
 from __future__ import annotations
@@ -26,6 +30,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper, VecEnv, VecEnvIndices
 
 from racing.errors import RacingError
+
+GroupWrapper = Callable[[VecEnv], VecEnv]
+"""A group's ``DummyVecEnv`` → the vec env that steps it (picklable: it is sent to the worker)."""
 
 
 class _Buffers:
@@ -56,10 +63,16 @@ class _Buffers:
                 memory.unlink()
 
 
-def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, names: dict[str, str]) -> None:
+def _group(env_fns: Sequence[Callable[[], gym.Env]], wrap_group: GroupWrapper | None) -> tuple[DummyVecEnv, VecEnv]:
+    """A group's ``DummyVecEnv`` (which holds the envs' seeds and reset infos) and the vec env that steps it."""
+    envs = DummyVecEnv(list(env_fns))
+    return envs, envs if wrap_group is None else wrap_group(envs)
+
+
+def _worker(remote, parent_remote, payload: CloudpickleWrapper, names: dict[str, str]) -> None:
     parent_remote.close()
     try:
-        envs = DummyVecEnv(env_fns.var)
+        base, envs = _group(*payload.var)
     except Exception as err:  # an env that cannot be built: the main process raises it (exceptions may not pickle)
         remote.send((isinstance(err, RacingError), str(err) if isinstance(err, RacingError) else traceback.format_exc()))
         remote.close()
@@ -76,9 +89,9 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, names: dict[str,
                 buffers.arrays["dones"][:] = dones
                 remote.send(infos)
             elif command == "reset":
-                envs._seeds, envs._options = data
+                base._seeds, base._options = data
                 buffers.arrays["observations"][:] = envs.reset()
-                remote.send(envs.reset_infos)
+                remote.send(base.reset_infos)
             elif command == "call":
                 name, args, kwargs, indices = data
                 remote.send(envs.env_method(name, *args, indices=indices, **kwargs))
@@ -106,13 +119,14 @@ def _worker(remote, parent_remote, env_fns: CloudpickleWrapper, names: dict[str,
 class _Worker:
     """The main process's end of one worker: its pipe, its process and its group's buffers."""
 
-    def __init__(self, ctx, env_fns: Sequence[Callable[[], gym.Env]], observation_space, action_space) -> None:
+    def __init__(self, ctx, env_fns: Sequence[Callable[[], gym.Env]], wrap_group: GroupWrapper | None,
+                 observation_space, action_space) -> None:
         self.n_envs = len(env_fns)
         self.buffers = _Buffers(self.n_envs, observation_space, action_space)
         self.remote, work_remote = ctx.Pipe()
         # daemon: a crashed main process leaves no worker behind
         self.process = ctx.Process(target=_worker, daemon=True,
-                                   args=(work_remote, self.remote, CloudpickleWrapper(list(env_fns)),
+                                   args=(work_remote, self.remote, CloudpickleWrapper((list(env_fns), wrap_group)),
                                          self.buffers.names()))
         self.process.start()
         work_remote.close()
@@ -133,15 +147,16 @@ class _Worker:
 class GroupedVecEnv(VecEnv):
     """``n_processes`` groups of envs, contiguous in index, stepped side by side: the first group
     in this process, each other in a worker process. With ``n_processes=1`` it is a
-    ``DummyVecEnv``. Box observation and action spaces only."""
+    ``DummyVecEnv`` (wrapped by ``wrap_group``, if given). Box observation and action spaces
+    only (the wrapped group's spaces, where ``wrap_group`` is given)."""
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], n_processes: int = 2,
-                 start_method: str = "forkserver") -> None:
+                 start_method: str = "forkserver", wrap_group: GroupWrapper | None = None) -> None:
         if not 1 <= n_processes <= len(env_fns):
             raise ValueError(f"n_processes must be between 1 and the {len(env_fns)} envs, not {n_processes}")
         bounds = np.linspace(0, len(env_fns), n_processes + 1).round().astype(int)
         self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-        self._local = DummyVecEnv(list(env_fns[self._slices[0]]))
+        self._local_base, self._local = _group(env_fns[self._slices[0]], wrap_group)
         space_error = [name for name, space in (("observation", self._local.observation_space),
                                                 ("action", self._local.action_space))
                        if not isinstance(space, gym.spaces.Box)]
@@ -149,7 +164,8 @@ class GroupedVecEnv(VecEnv):
             raise ValueError(f"GroupedVecEnv takes Box spaces only, not the {space_error[0]} space "
                              f"{getattr(self._local, space_error[0] + '_space')}")
         ctx = mp.get_context(start_method)
-        self._workers = [_Worker(ctx, env_fns[part], self._local.observation_space, self._local.action_space)
+        self._workers = [_Worker(ctx, env_fns[part], wrap_group, self._local.observation_space,
+                                 self._local.action_space)
                          for part in self._slices[1:]]
         super().__init__(len(env_fns), self._local.observation_space, self._local.action_space)
         self._actions = None
@@ -158,11 +174,11 @@ class GroupedVecEnv(VecEnv):
     # --- stepping -------------------------------------------------------------------------
     def reset(self):
         local = self._slices[0]
-        self._local._seeds, self._local._options = self._seeds[local], self._options[local]
+        self._local_base._seeds, self._local_base._options = self._seeds[local], self._options[local]
         for worker, part in zip(self._workers, self._slices[1:]):
             worker.remote.send(("reset", (self._seeds[part], self._options[part])))
         observations = [self._local.reset()]
-        self.reset_infos = list(self._local.reset_infos)
+        self.reset_infos = list(self._local_base.reset_infos)
         for worker in self._workers:
             self.reset_infos += worker.remote.recv()
             observations.append(worker.buffers.arrays["observations"].copy())
