@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 
 class Timed:
@@ -42,11 +43,18 @@ def pinned_to_one_core():
         os.sched_setaffinity(0, before)
 
 
-def peak_rss_mb(children: bool = False) -> float:
-    """The process's peak resident memory so far; ``children``: that of its largest child process
-    that has ended (a vector env's worker, once closed)."""
-    who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
-    return resource.getrusage(who).ru_maxrss / 1024.0  # Linux reports KiB
+def peak_rss_mb() -> float:
+    """The process's peak resident memory so far."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+def process_peak_rss_mb(pid: int) -> float:
+    """The peak resident memory of a running process (Linux's ``VmHWM``), such as a vector env's
+    worker: a forkserver's child is not this process's, so ``RUSAGE_CHILDREN`` never counts it."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    raise ValueError(f"/proc/{pid}/status has no VmHWM line")
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,6 @@ traceback or anything besides that line.
 import json
 import math
 import zipfile
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from racing.cli import app
-from racing.coupling.drivers import SONAR_SOURCES
+from racing.agents.sweep import SweepDriving
 from racing.perception.common.checkpoint import load_perception, save_perception
 from racing.perception.common.dataset import FORMAT, FORMAT_VERSION, shard_arrays_spec, write_manifest, write_shard
 from racing.shipped import SONAR_AGENT, ray_cnn
@@ -247,11 +246,11 @@ def test_bad_input_gives_one_line_naming_it(inputs, args, names, problem):
 
 
 def test_ctrl_c_says_where_the_last_checkpoint_is(tmp_path, monkeypatch):
-    def interrupted(config, out, resume=None, progress=True):
+    def interrupted(source, config, out, resume=None, progress=True):
         (out / "last.zip").write_bytes(SONAR_AGENT.read_bytes())
         raise KeyboardInterrupt
 
-    monkeypatch.setitem(SONAR_SOURCES, "true", replace(SONAR_SOURCES["true"], train=interrupted))
+    monkeypatch.setattr(SweepDriving, "train", interrupted)
     out = tmp_path / "run"
     out.mkdir()
     result = CliRunner().invoke(app, ["train-agent", "--out", str(out)])

@@ -16,13 +16,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import torch
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from racing.agents.checkpoint import read_metadata
 from racing.agents.config import AgentConfig
-from racing.agents.train import TrainingEnvs, build_model, check_train_tracks, make_train_vec_env
-from racing.timing import Timed, peak_rss_mb
+from racing.agents.train import (TrainingEnvs, build_model, check_resume, check_train_tracks, make_train_vec_env,
+                                 resumed_model)
+from racing.envs.vector import GroupedVecEnv
+from racing.timing import Timed, peak_rss_mb, process_peak_rss_mb
 
 PARTS = ("setup", "reset", "step", "policy", "update", "rest")
 
@@ -63,17 +67,21 @@ class _CountedDones(Timed):
         return result
 
 
-def bench_training(config: AgentConfig, steps: int, envs: TrainingEnvs = TrainingEnvs()) -> TrainBenchResult:
-    """Train ``config`` from step 0 for ``steps`` steps (rounded up to whole rollouts, as PPO does),
-    the training envs built by ``envs`` (what they sense)."""
-    config = replace(config, total_steps=steps)
+def bench_training(config: AgentConfig, steps: int, envs: TrainingEnvs = TrainingEnvs(),
+                   resume: Path | None = None) -> TrainBenchResult:
+    """Train ``config`` for ``steps`` steps (rounded up to whole rollouts, as PPO does), the
+    training envs built by ``envs`` (what they sense): from step 0, or on from the checkpoint
+    ``resume`` as a fine-tune runs (a driving policy's episodes are longer, so it resets less)."""
+    start_steps = 0 if resume is None else read_metadata(resume)["num_timesteps"]
+    config = replace(config, total_steps=start_steps + steps)
     check_train_tracks(config)
+    metadata = None if resume is None else check_resume(config, resume)
     torch.set_num_threads(config.torch_threads)
     totals = dict.fromkeys(PARTS, 0.0)
     counts = {"reset": 0}
     start = time.perf_counter()
     vec_env = make_train_vec_env(config, envs)
-    model = build_model(config, vec_env)
+    model = build_model(config, vec_env) if resume is None else resumed_model(config, vec_env, resume, metadata)
     totals["setup"] = time.perf_counter() - start
     stepped = vec_env.venv if isinstance(vec_env, VecNormalize) else vec_env
     if isinstance(stepped, DummyVecEnv):
@@ -86,10 +94,11 @@ def bench_training(config: AgentConfig, steps: int, envs: TrainingEnvs = Trainin
         stepped.step_wait = _CountedDones(stepped.step_wait, totals, "step", counts)
     model.policy.forward = Timed(model.policy.forward, totals, "policy")  # the rollouts' forward; updates use evaluate_actions
     model.train = Timed(model.train, totals, "update")
-    model.learn(total_timesteps=steps, progress_bar=False)
+    model.learn(total_timesteps=steps, progress_bar=False, reset_num_timesteps=resume is None)
     seconds = time.perf_counter() - start
+    pids = stepped.worker_pids() if isinstance(stepped, GroupedVecEnv) else []
+    workers_mb = max((process_peak_rss_mb(pid) for pid in pids), default=0.0)
     vec_env.close()
     totals["rest"] = seconds - sum(totals[k] for k in PARTS if k != "rest")
-    done = int(model.num_timesteps)
-    workers_mb = peak_rss_mb(children=True) if config.env_processes > 1 else 0.0  # the workers have ended
+    done = int(model.num_timesteps) - start_steps
     return TrainBenchResult(done, counts["reset"], seconds, done / seconds, totals, peak_rss_mb(), workers_mb)

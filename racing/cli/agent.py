@@ -24,23 +24,25 @@ from racing.tracks.catalog import selection_tracks
 
 def bench(
     steps: int = typer.Option(None, min=1000, help="Env steps per run and mode (resets included; default 10,000); "
-                              "with --train, training steps from step 0 (default 131,072)."),
+                              "with --train, training steps (default 131,072)."),
     repeats: int = typer.Option(3, min=1, help="Runs per mode; the median is reported."),
     track: str = typer.Option("sweepfield", help="Track to drive."),
     modes: str = typer.Option("sonar,camera", help="Comma-separated observation modes."),
     seed_value: int = typer.Option(0, "--seed", callback=seed),
     train: bool = typer.Option(False, "--train", help="Time PPO training instead: the --config recipe from step "
-                               "0, split into setup, reset, step, policy, update and rest (all cores)."),
+                               "0 (or --resume), split into setup, reset, step, policy, update and rest (all cores)."),
     config: Path = typer.Option(Path("pipelines/sonar_agent.toml"), "--config",
                                 help="--train: the recipe (AgentConfig TOML); the shipped agent's by default."),
     source: str = typer.Option("true", "--sonar-source", help=f"--train: what the training envs' rays are, as for "
                                f"train-agent: {SONAR_SOURCE_HELP}.", callback=sonar_source_option),
+    resume: Path = typer.Option(None, "--resume", help=f"--train: {AGENT_HELP} to train on from, as a fine-tune's "
+                                "recipe runs (train-agent --resume).", callback=agent_file),
 ) -> None:
     """Env steps per second and real-time factor on one core, and where the time goes; with
     --train, training steps per second of a recipe."""
     with reported():
         if train:
-            report_training(config, steps or 131_072, sonar_source(source), log=typer.echo)
+            report_training(config, steps or 131_072, sonar_source(source), resume, log=typer.echo)
         else:
             report_env([m.strip() for m in modes.split(",") if m.strip()], track, steps or 10_000, repeats,
                        seed_value, log=typer.echo)

@@ -171,6 +171,10 @@ class GroupedVecEnv(VecEnv):
         self._actions = None
         self.closed = False
 
+    def worker_pids(self) -> list[int]:
+        """The worker processes' ids (the first group steps in this process)."""
+        return [worker.process.pid for worker in self._workers]
+
     # --- stepping -------------------------------------------------------------------------
     def reset(self):
         local = self._slices[0]

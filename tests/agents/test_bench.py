@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from racing.agents.bench import PARTS, bench_training
-from racing.agents.checkpoint import read_policy_state
+from racing.agents.checkpoint import CheckpointError, read_policy_state
 from racing.agents.config import AgentConfig
 from racing.agents.train import train_agent
 from racing.tracks.catalog import procedural_track
@@ -46,3 +46,11 @@ def test_training_bench_accounts_for_its_time():
     assert all(result.breakdown_s[k] > 0 for k in ("setup", "reset", "step", "policy", "update"))
     assert result.breakdown_s["rest"] >= 0.0  # the timed parts never add up to more than the run
     assert result.steps_per_s == pytest.approx(result.steps / result.seconds)
+
+
+def test_training_bench_from_a_checkpoint_trains_on_from_it_and_counts_only_its_own_steps(tmp_path):
+    train_agent(SHORT, tmp_path, progress=False)
+    result = bench_training(SHORT, 256, resume=tmp_path / "last.zip")  # on from step 256
+    assert result.steps == 256 and result.steps_per_s == pytest.approx(256 / result.seconds)
+    with pytest.raises(CheckpointError, match="hidden_sizes"):  # the checkpoint is read, and must fit the recipe
+        bench_training(replace(SHORT, hidden_sizes=(32,)), 256, resume=tmp_path / "last.zip")

@@ -15,9 +15,9 @@ from racing.agents.policy import SonarAgent
 from racing.agents.select import score_checkpoints
 from racing.agents.sweep import SelectionRule, SweepError, SweepRule, run_sweep
 from racing.cli import app
-from racing.coupling.drivers import PIXEL_SOURCE
+from racing.coupling.drivers import ORACLE_SOURCE
 from racing.coupling.oracle_driver import OracleDriver, OracleSonar
-from racing.coupling.oracle_training import oracle_train_env, train_on_oracle_rays
+from racing.coupling.oracle_training import oracle_train_env
 from racing.coupling.pixel_driver import load_pixel_driver
 from racing.evaluation.rollout import evaluate
 from racing.shipped import PIXEL_PIPELINE_AGENT, SEGMENTER, SONAR_AGENT
@@ -43,7 +43,7 @@ def test_the_training_env_measures_its_rays_on_the_segmentation():
 
 
 def test_training_on_oracle_rays_writes_a_sonar_agent(tmp_path):
-    result = train_on_oracle_rays(replace(TINY), tmp_path, progress=False)
+    result = ORACLE_SOURCE.train(replace(TINY), tmp_path, progress=False)
     assert result.num_timesteps == 256
     agent = SonarAgent.load(result.last_path)
     assert agent.metadata["env"]["observation"] == "sonar" and agent.num_rays == 19
@@ -76,7 +76,7 @@ def test_a_sweep_for_pixels_fine_tunes_on_the_oracles_rays_and_scores_from_pixel
                      eval_every_steps=128, checkpoint_every_steps=10**6)
     rule = SweepRule(SelectionRule(tracks=("meadow",), max_seconds=6.0))
     out = tmp_path / "sweep"
-    result = run_sweep(config, [1], rule, out, progress=False, driving=PIXEL_SOURCE, resume=start)
+    result = run_sweep(config, [1], rule, out, progress=False, driving=ORACLE_SOURCE, resume=start)
     kept = sorted((out / "seed-1" / "evaluated").glob("step-*.zip"))
     assert kept and all(SonarAgent.load(p).num_timesteps > steps for p in kept)  # fine-tuned from the start
     scored = [c["mean_m"] for c in result.trials[0]["checkpoints"]]

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
 import racing
 from racing.envs.track_env import TrackEnvConfig
@@ -43,6 +43,14 @@ def test_grouped_envs_step_as_one_dummy_vec_env_does_bit_for_bit(n_processes):
     expected = roll(DummyVecEnv(env_fns(5)))
     got = roll(grouped)
     assert any(any(step[2]) for step in expected[2:])  # episodes ended on the way
+    assert got == expected
+
+
+def test_a_group_wrapper_wraps_each_group_where_it_steps_as_it_would_wrap_them_all():
+    # frame stacking is per env, so stacking each group's envs gives what stacking all of them gives
+    expected = roll(VecFrameStack(DummyVecEnv(env_fns(5)), n_stack=2))
+    got = roll(GroupedVecEnv(env_fns(5), n_processes=2, wrap_group=partial(VecFrameStack, n_stack=2)))
+    assert np.shape(got[0]) == (5, 2 * 21)  # stacked, in this process's group and the worker's
     assert got == expected
 
 
