@@ -85,13 +85,19 @@ TINY = AgentConfig(total_steps=256, n_envs=4, n_steps=64, batch_size=128, n_epoc
                    eval_every_steps=10**6, checkpoint_every_steps=10**6, seed=5)
 
 
+def test_the_pixels_source_trains_a_few_steps_into_a_sonar_agent(tmp_path):
+    config = replace(TINY, total_steps=128, n_envs=2, procedural=False, n_steps=64)
+    result = PIXELS_SOURCE.train(config, tmp_path, progress=False)
+    assert result.num_timesteps == 128
+    agent = SonarAgent.load(result.last_path)
+    assert agent.metadata["env"]["observation"] == "sonar" and agent.num_rays == 19
+
+
 @pytest.mark.slow
 def test_the_pixels_source_trains_a_sonar_agent_the_same_for_one_seed_however_its_envs_are_grouped(tmp_path):
     runs = {name: PIXELS_SOURCE.train(replace(TINY, env_processes=processes), tmp_path / name, progress=False)
             for name, processes in (("two", 2), ("again", 2), ("one", 1))}
     assert runs["two"].num_timesteps == 256
-    agent = SonarAgent.load(runs["two"].last_path)
-    assert agent.metadata["env"]["observation"] == "sonar" and agent.num_rays == 19
     weights = {name: read_policy_state(run.last_path) for name, run in runs.items()}
     initial = build_model(TINY, make_train_vec_env(TINY)).policy.state_dict()  # the seed's weights before training
     assert any(not torch.equal(initial[key], weights["two"][key]) for key in weights["two"])  # it trained
