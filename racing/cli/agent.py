@@ -60,8 +60,9 @@ def train_agent(
     resume: Path = typer.Option(None, "--resume", help=f"{AGENT_HELP} to continue from up to the total steps.",
                                 callback=agent_file),
     source: str = typer.Option("true", "--sonar-source", help=f"What the training envs' rays are: {SONAR_SOURCE_HELP}"
-                               "; oracle and pixels render every step (pixels segments each process's envs in one batch: "
-                               "set env_processes = 2 in the recipe for both cores).", callback=sonar_source_option),
+                               "; oracle and pixels render every step (pixels segments each process's envs in one "
+                               "batch: set env_processes = 2 in the recipe for both cores).",
+                               callback=sonar_source_option),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Train a sonar agent (stable-baselines3 PPO or A2C) on the train tracks, headless."""
@@ -133,8 +134,8 @@ def sweep(
     ray_address: str = typer.Option(None, "--ray", help=RAY_HELP, callback=ray),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the trials as they finish."),
     source: str = typer.Option("true", "--sonar-source", help=f"The rays the seeds train on and their checkpoints "
-                               f"are scored on: {SONAR_SOURCE_HELP}; oracle and pixels, for the pixel pipeline's agent, "
-                               "score them driving as --driver pixels.", callback=sonar_source_option),
+                               f"are scored on: {SONAR_SOURCE_HELP}; oracle and pixels, for the pixel pipeline's "
+                               "agent, score them driving as --driver pixels.", callback=sonar_source_option),
     resume: Path = typer.Option(None, "--resume", help=f"{AGENT_HELP} every seed fine-tunes to the recipe's total "
                                 "steps (as train-agent --resume).", callback=agent_file),
 ) -> None:
