@@ -144,8 +144,9 @@ def train_perception_command(
     threads: int = typer.Option(None, "--threads",
                                 help=f"Torch threads (default {PerceptionTrainConfig.torch_threads})."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
-    task: str = typer.Option(None, "--task", help="rays (SonarNet), segmentation (SegNet masks) or joint "
-                             "(masks and rays, shared trunk); default rays, or the recipe's table."),
+    task: str = typer.Option(None, "--task", help="rays (SonarNet), segmentation (SegNet masks), joint "
+                             "(masks and rays, shared trunk) or oracle-rays (masks, and the soft Oracle's rays on "
+                             "them); default rays, or the recipe's table."),
     loss: str = typer.Option(None, "--loss", help="segmentation/joint: ce, wasserstein (hand-set D, --ground-matrix) "
                              "or wasserstein-learned (D learned with an actor-critic); default "
                              f"{SegmenterTrainConfig.loss}."),
@@ -173,7 +174,7 @@ def train_perception_command(
     segmenter_only = [option for key, option in options.items() if key in SEGMENTER_OPTIONS]
     segmenter_only += ["--ground-matrix"] if ground_matrix is not None else []
     if rays and segmenter_only:
-        fail(f"{', '.join(segmenter_only)}: for segmenters only (--task segmentation or joint, or a [segnet] recipe)")
+        fail(f"{', '.join(segmenter_only)}: for segmenters only (--task segmentation, joint or oracle-rays, or a [segnet] recipe)")
     if not rays and ground_matrix is None and config.loss == "wasserstein":
         loss_input = "--loss" if loss is not None else f"{recipe}: segnet.loss"
         fail(f"{loss_input} wasserstein: give the ground matrix D with --ground-matrix FILE (.toml or .json)")

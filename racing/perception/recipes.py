@@ -3,7 +3,7 @@
 A recipe is a TOML file with one table: ``[sonarnet]`` holds
 :class:`~racing.perception.sonarnet.train.PerceptionTrainConfig` keys (the ray CNN), ``[segnet]``
 :class:`~racing.perception.segmentation.train.SegmenterTrainConfig` keys (the segmenter, its
-``task`` segmentation or joint), with their nested tables (``[segnet.learned]``, ``[segnet.model]``).
+``task`` segmentation, joint or oracle-rays), with their nested tables (``[segnet.learned]``, ``[segnet.model]``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from racing.perception.segmentation.train import SegmenterTrainConfig
 from racing.perception.sonarnet.train import PerceptionTrainConfig
 
 TABLES = {"sonarnet": PerceptionTrainConfig, "segnet": SegmenterTrainConfig}
-TASK_TABLES = {"rays": "sonarnet", "segmentation": "segnet", "joint": "segnet"}  # train-perception's --task
+TASK_TABLES = {"rays": "sonarnet", "segmentation": "segnet", "joint": "segnet", "oracle-rays": "segnet"}  # train-perception's --task
 
 
 def training_config(path: str | Path | None = None, task: str | None = None,

@@ -140,6 +140,22 @@ def test_joint_training_predicts_rays_and_is_scored_on_them(tiny_dataset, tmp_pa
     assert masks.shape == test.segmentation.shape and rays.shape == test.sonar.shape
 
 
+def test_oracle_rays_fine_tunes_the_segmenter_on_the_soft_oracle_rays(ce, tiny_dataset, tmp_path):
+    control = replace(QUICK, mirror=False, epochs=1)
+    config = replace(control, task="oracle-rays", weighting="gradient")
+    result = train_segmenter(tiny_dataset, tmp_path / "rays", config, init=ce[0].checkpoint, **quiet)
+    model, metadata = load_segmenter(result.checkpoint)
+    assert model.config.n_rays == 0 and metadata["task"] == "oracle-rays" and metadata["weighting"] == "gradient"
+    assert metadata["mean_steer_sensitivity"] > 0 and metadata["ray_angles_deg"] is None  # no ray head
+    assert result.test["soft_ray_mae_m"] > 0 and result.test["loss"] > result.test["pixel_loss"]
+    history = json.loads((tmp_path / "rays" / "history.json").read_text())
+    assert history[0]["dev_soft_ray_mae_m"] == pytest.approx(metadata["dev"]["soft_ray_mae_m"])
+    # the same frames and seed without the ray loss train other weights
+    plain = train_segmenter(tiny_dataset, tmp_path / "ce", control, init=ce[0].checkpoint, **quiet)
+    a, _ = load_segmenter(plain.checkpoint)
+    assert any(not torch.equal(x, y) for x, y in zip(a.state_dict().values(), model.state_dict().values()))
+
+
 def test_learned_ground_matrix_alternates_actor_critic_and_feature_distances(ce, tiny_dataset, tmp_path):
     learned = LearnedGroundConfig(rounds=2, centre_frames=32, rl_steps=40, rl_episode_steps=30)
     config = replace(QUICK, loss="wasserstein-learned", epochs=1, learned=learned)
@@ -197,8 +213,8 @@ def test_evaluate_perception_cli_writes_exactly_the_documented_keys(ce, tiny_dat
     (["--task", "segmentation", "--loss", "wasserstein"], "error: --loss wasserstein: give the ground matrix D"),
     (["--task", "segmentation", "--loss", "hinge"],
      "error: --loss: must be one of ce, wasserstein, wasserstein-learned"),
-    (["--task", "pixels"], "error: --task: must be one of rays, segmentation, joint, not 'pixels'"),
-    (["--loss", "ce"], "error: --loss: for segmenters only (--task segmentation or joint, or a [segnet] recipe)"),
+    (["--task", "pixels"], "error: --task: must be one of rays, segmentation, joint, oracle-rays, not 'pixels'"),
+    (["--loss", "ce"], "error: --loss: for segmenters only (--task segmentation, joint or oracle-rays, or a [segnet] recipe)"),
     (["--task", "segmentation", "--ground-matrix", "{good}"], "error: --ground-matrix: the ce loss has no ground"),
 ])
 def test_bad_segmenter_options_fail_in_one_line(tmp_path, args, message):

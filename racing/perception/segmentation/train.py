@@ -1,4 +1,4 @@
-"""``racing train-perception --task segmentation|joint``: fit SegNet to the collected masks.
+"""``racing train-perception --task segmentation|joint|oracle-rays``: fit SegNet to the collected masks.
 
 The loop is the perception models' one (``racing.perception.common.training``); here are the
 segmenter's loss, on minibatches mirrored left–right at random (frames and masks flip, rays
@@ -11,7 +11,10 @@ distance under a hand-set D, ``racing.perception.segmentation.wasserstein``), wh
 from a CE model (``init``); ``wasserstein-learned``: rounds of (B) D from the segmenter's class
 feature distances, then (A) an actor-critic driver on the segmenter's bottleneck
 (``racing.perception.segmentation.ground_learning``) and segmenter epochs under that D. In the joint task a
-SonarNet ray head shares the trunk and adds ``ray_weight`` × its weighted L2 loss.
+SonarNet ray head shares the trunk and adds ``ray_weight`` × its weighted L2 loss. In the
+oracle-rays task the rays are the soft Oracle's instead (:mod:`racing.perception.oracle.soft`: the
+segmenter's probabilities → weighted reduce → soft ray cast), the rays the shipped pixel pipeline
+measures, so the weighted L2 of them trains the segmenter itself (:class:`OracleRayLoss`).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -29,19 +32,23 @@ import torch.nn.functional as F
 from racing.atomic import atomic_write_text
 from racing.configuration import ConfigError, check_fields, non_negative, positive, require, to_dict
 from racing.perception.common.checkpoint import save_perception
-from racing.perception.common.dataset import PerceptionData
+from racing.perception.common.dataset import DatasetError, PerceptionData
 from racing.perception.common.encoder import count_parameters
 from racing.perception.common.training import (RayWeighting, TrainingLoop, TrainingResult, check_training_fields,
                                                draw_flips, initial_model, load_training_data, mirrored, mirrored_rays,
                                                ray_weighting, seed_training)
+from racing.perception.oracle.rays import OracleConfig, truth_maps
+from racing.perception.oracle.soft import soft_caster, soft_rays
 from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores
 from racing.perception.segmentation.model import (ARCHITECTURE, CLASSES, SegNet, SegNetConfig, load_segmenter,
                                                   predict_segmentation)
 from racing.perception.segmentation.wasserstein import (ClassCentres, GroundMatrix, feature_distances, kappa_schedule,
                                                         normalised_activations, uniform_ground_matrix, update_ground,
                                                         wasserstein_loss)
+from racing.sim.sensors import CameraConfig
 
-TASKS = ("segmentation", "joint")
+TASKS = ("segmentation", "joint", "oracle-rays")
+RAY_TASKS = ("joint", "oracle-rays")  # the tasks with a ray loss: ``weighting``, ``gradient_floor``, ``ray_weight``
 LOSSES = ("ce", "wasserstein", "wasserstein-learned")
 
 
@@ -79,9 +86,9 @@ class SegmenterTrainConfig:
     torch_threads: int = 2
     eval_batch_size: int = 128
     max_range_m: float = 200.0
-    weighting: str = "gradient"  # joint: the ray loss weighting (racing.perception.common.weighting)
+    weighting: str = "gradient"  # joint, oracle-rays: the ray loss weighting (racing.perception.common.weighting)
     gradient_floor: float = 0.1
-    ray_weight: float = 100.0  # joint: the ray L2 (~1e-3) times this is on the scale of the CE (~0.1)
+    ray_weight: float = 100.0  # joint, oracle-rays: the ray L2 (~1e-3) times this is on the scale of the CE (~0.1)
     learned: LearnedGroundConfig = field(default_factory=LearnedGroundConfig)
     model: SegNetConfig = field(default_factory=SegNetConfig)
 
@@ -91,6 +98,10 @@ class SegmenterTrainConfig:
         require(self.loss in LOSSES, "loss", f"must be one of {', '.join(LOSSES)}, not {self.loss!r}")
         check_training_fields(self)
         non_negative(self, "ray_weight")
+        # a frame flipped left-right is one pixel off the mirrored scene in the camera's geometry
+        # (TinyRenderer samples pixel corners), a bias the soft cast would learn as a ray error
+        require(not (self.task == "oracle-rays" and self.mirror), "mirror",
+                "must be false for the oracle-rays task: a flipped frame's rays are a pixel off the mirrored scene's")
 
 
 @dataclass(frozen=True)
@@ -99,7 +110,7 @@ class SegmenterResult(TrainingResult):
 
 
 class SegmentationLoss:
-    """The per-pixel loss (CE or Wasserstein under D) plus, in the joint task, the weighted ray L2."""
+    """The per-pixel loss (CE or Wasserstein under D) plus, in the joint and oracle-rays tasks, the weighted ray L2."""
 
     def __init__(self, loss: str, ground: GroundMatrix | None, ray_weight: float) -> None:
         self.kind = "ce" if loss == "ce" else "wasserstein"
@@ -119,9 +130,49 @@ class SegmentationLoss:
         return (weight * (predicted - target) ** 2).mean()
 
 
+class OracleRayTargets(NamedTuple):
+    """What the soft Oracle's rays of a split are compared with, from the true masks' hard cast."""
+
+    target: np.ndarray  # (N, R) normalised: the true sonar; full range where the true map is clear to the view's end
+    elsewhere: np.ndarray  # (N, R) bool: rays the camera does not measure on the true map (out of view or open)
+
+
+class OracleRayLoss:
+    """The oracle-rays task's rays: the soft Oracle's (:class:`~racing.perception.oracle.soft.SoftOracle`'s
+    softmax, reduce and cast) on the segmenter's logits, with the rays the
+    camera does not measure taken as their true readings (no gradient, no error).
+
+    A ray is measured where the hard cast of the frame's true mask is not open: it meets an edge in
+    the image (target: the true sonar) or is clear to the image's last ground row (target: the full
+    range, what the Oracle reads there). So the loss asks of the segmenter only what a perfect one
+    gives, and the out-of-view rays, which the pipeline takes from the bird's-eye memory, add nothing.
+    """
+
+    def __init__(self, angles_deg, max_range_m: float, camera: CameraConfig = CameraConfig(),
+                 config: OracleConfig = OracleConfig()) -> None:
+        self.config = config
+        self.caster = soft_caster(camera, angles_deg, max_range_m, config)
+
+    def targets(self, data: PerceptionData, batch_size: int = 1000) -> OracleRayTargets:
+        targets, elsewhere = [], []
+        for start in range(0, len(data), batch_size):
+            cast = self.caster.cast(truth_maps(data.segmentation[start:start + batch_size], self.config))
+            targets.append(np.where(cast.clear, 1.0, data.sonar[start:start + batch_size]).astype(np.float32))
+            elsewhere.append(cast.open | ~self.caster.in_view)
+        return OracleRayTargets(np.concatenate(targets), np.concatenate(elsewhere))
+
+    def rays(self, logits: torch.Tensor, targets: OracleRayTargets, rows) -> torch.Tensor:
+        """Normalised rays (N, R) of the logits of the frames ``rows``, differentiable in the logits."""
+        return soft_rays(torch.softmax(logits, 1), self.caster, self.config, torch.from_numpy(targets.target[rows]),
+                         targets.elsewhere[rows])
+
+
 def score_segmenter(model: SegNet, data: PerceptionData, max_range_m: float, loss: SegmentationLoss | None = None,
-                    ray_weights: np.ndarray | None = None, batch_size: int = 128) -> dict:
-    """Segmentation scores (``racing.perception.segmentation.metrics``), the pixel loss, and ray errors in metres."""
+                    ray_weights: np.ndarray | None = None, batch_size: int = 128,
+                    oracle: tuple[OracleRayLoss, OracleRayTargets] | None = None) -> dict:
+    """Segmentation scores (``racing.perception.segmentation.metrics``), the pixel loss, and ray errors
+    in metres: of the ray head, or with ``oracle`` of the soft Oracle's rays on the segmenter's map
+    (over all rays, the unmeasured ones counting 0; ``soft_ray_mae_m`` over the measured ones)."""
     model.eval()
     confusion = np.zeros((len(CLASSES), len(CLASSES)), np.int64)
     pixel_loss, ray_abs, ray_sq, ray_loss = 0.0, None, 0.0, 0.0
@@ -133,8 +184,11 @@ def score_segmenter(model: SegNet, data: PerceptionData, max_range_m: float, los
             confusion += confusion_matrix(data.segmentation[rows], out.logits.argmax(1).numpy())
             if loss is not None:
                 pixel_loss += float(loss.pixels(out.logits, target, reduction_sum=True))
-            if out.rays is not None:
-                error = out.rays.numpy() - data.sonar[rows]
+            rays, true_rays = out.rays, data.sonar[rows]
+            if oracle is not None:
+                rays, true_rays = oracle[0].rays(out.logits, oracle[1], rows), oracle[1].target[rows]
+            if rays is not None:
+                error = rays.numpy() - true_rays
                 ray_abs = np.abs(error).sum(0) if ray_abs is None else ray_abs + np.abs(error).sum(0)
                 ray_sq += float((error ** 2).sum())
                 if ray_weights is not None:
@@ -149,6 +203,9 @@ def score_segmenter(model: SegNet, data: PerceptionData, max_range_m: float, los
         result["ray_mae_m"] = float(ray_abs.sum() / (n * n_rays) * max_range_m)
         result["ray_rmse_m"] = float(math.sqrt(ray_sq / (n * n_rays)) * max_range_m)
         result["per_ray_mae_m"] = [round(float(v / n * max_range_m), 3) for v in ray_abs]
+        if oracle is not None:
+            measured = ~oracle[1].elsewhere
+            result["soft_ray_mae_m"] = float(ray_abs.sum() / max(measured.sum(), 1) * max_range_m)
         if loss is not None and ray_weights is not None:
             result["ray_loss"] = ray_loss / (n * n_rays)
             result["loss"] = result["pixel_loss"] + loss.ray_weight * result["ray_loss"]
@@ -170,15 +227,19 @@ def class_centre_distances(model: SegNet, frames: np.ndarray, masks: np.ndarray,
 
 
 class _SegmenterEpochs:
-    """SegNet's part of the loop: the pixel loss under the current D (and the joint task's weighted
-    ray loss), and the dev scores; ``loss`` and ``ground_rounds`` change from round to round."""
+    """SegNet's part of the loop: the pixel loss under the current D (and the joint or oracle-rays
+    task's weighted ray loss), and the dev scores; ``loss`` and ``ground_rounds`` change from round to round."""
 
     def __init__(self, model: SegNet, train: PerceptionData, dev: PerceptionData, rays: RayWeighting | None,
-                 config: SegmenterTrainConfig, checkpoint: Path, metadata: dict) -> None:
+                 config: SegmenterTrainConfig, checkpoint: Path, metadata: dict,
+                 oracle: OracleRayLoss | None = None) -> None:
         self.model, self.train, self.dev, self.rays, self.config = model, train, dev, rays, config
         self.checkpoint, self.metadata = checkpoint, metadata
         self.train_weights = None if rays is None else rays.weights(train)
         self.dev_weights = None if rays is None else rays.weights(dev)
+        self.oracle = oracle
+        self.train_targets = None if oracle is None else oracle.targets(train)
+        self.dev_targets = None if oracle is None else oracle.targets(dev)
         self.loss: SegmentationLoss | None = None
         self.ground: GroundMatrix | None = None
         self.ground_rounds: list[dict] = []
@@ -197,8 +258,12 @@ class _SegmenterEpochs:
         loss = self.loss.pixels(output.logits, masks)
         if self.rays is None:
             return loss
-        target = torch.from_numpy(self.train.sonar[rows])
         weight = torch.from_numpy(self.train_weights[rows])
+        if self.oracle is not None:  # never mirrored (the config's check)
+            rays = self.oracle.rays(output.logits, self.train_targets, rows)
+            target = torch.from_numpy(self.train_targets.target[rows])
+            return loss + self.config.ray_weight * self.loss.rays(rays, target, weight)
+        target = torch.from_numpy(self.train.sonar[rows])
         if flip is not None:
             order = self.rays.mirror
             target, weight = mirrored_rays(flip, target, order), mirrored_rays(flip, weight, order)
@@ -206,15 +271,17 @@ class _SegmenterEpochs:
 
     def score_dev(self) -> dict:
         return score_segmenter(self.model, self.dev, self.config.max_range_m, self.loss, self.dev_weights,
-                               self.config.eval_batch_size)
+                               self.config.eval_batch_size, None if self.oracle is None else (self.oracle, self.dev_targets))
 
     def history(self, score: dict) -> dict:
+        soft = {"dev_soft_ray_mae_m": score["soft_ray_mae_m"]} if "soft_ray_mae_m" in score else {}
         return {"dev_miou": score["miou"], "dev_pixel_accuracy": score["pixel_accuracy"],
-                "dev_severe_error_rate": score["severe_error_rate"], "dev_ray_mae_m": score.get("ray_mae_m")}
+                "dev_severe_error_rate": score["severe_error_rate"], "dev_ray_mae_m": score.get("ray_mae_m"), **soft}
 
     def describe(self, score: dict) -> str:
         severe = score["severe_error_rate"]
         rays = f"  rays {score['ray_mae_m']:.2f} m" if self.rays is not None else ""
+        rays += f" (soft Oracle, measured rays {score['soft_ray_mae_m']:.2f} m)" if "soft_ray_mae_m" in score else ""
         return f"dev mIoU {score['miou']:.4f}  severe {'-' if severe is None else f'{severe:.5f}'}{rays}"
 
     def save(self, epoch: int, score: dict, **more) -> None:
@@ -240,10 +307,11 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
     data = load_training_data(data_dir, config.max_train_frames, config.seed)
     train, dev, test = data.train, data.dev, data.test
     angles = train.ray_angles_deg
-    joint = config.task == "joint"
+    joint, weighted = config.task == "joint", config.task in RAY_TASKS
     model_config = replace(config.model, n_frames=train.frames.shape[1], image_px=train.frames.shape[2],
                            n_rays=len(angles) if joint else 0)
-    rays = ray_weighting(config, data, config.mirror) if joint else None
+    rays = ray_weighting(config, data, config.mirror) if weighted else None
+    oracle = OracleRayLoss(angles, config.max_range_m, _camera(train)) if config.task == "oracle-rays" else None
     model = initial_model(ARCHITECTURE, model_config, init)
     learned = config.loss == "wasserstein-learned"
     rounds = config.learned.rounds if learned else 1
@@ -252,14 +320,14 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
         f"train, {len(dev):,} dev{f', {len(test):,} test' if test is not None else ''} frames; {config.loss} loss"
         f"{f', {rounds} rounds' if learned else ''}")
     metadata = {"architecture": ARCHITECTURE, "task": config.task, "loss": config.loss, "classes": list(CLASSES),
-                "train": to_dict(config), "ray_angles_deg": list(angles) if joint else None,
-                "weighting": config.weighting if joint else None,
+                "train": to_dict(config), "ray_angles_deg": list(angles) if joint else None,  # of the ray head
+                "weighting": config.weighting if weighted else None,
                 "mean_steer_sensitivity": None if rays is None else rays.mean_steer_sensitivity,
                 "init": None if init is None else str(init),
                 "dataset": {"path": [str(d) for d in data.dirs], "teacher": data.manifests[0].get("teacher"),
                             "train": len(train), "train_available": data.train_available, "dev": len(dev)}}
     loop = TrainingLoop(model, config, len(train), rounds * config.epochs, out, rng, progress, log)
-    task = _SegmenterEpochs(model, train, dev, rays, config, loop.checkpoint, metadata)
+    task = _SegmenterEpochs(model, train, dev, rays, config, loop.checkpoint, metadata, oracle)
     current = uniform_ground_matrix() if learned else ground
     centre_rows = np.sort(np.random.default_rng(config.seed + 1).choice(
         len(train), min(len(train), config.learned.centre_frames), replace=False))
@@ -299,7 +367,8 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
     evaluated = dev
     if test is not None:
         test_score = score_segmenter(model, test, config.max_range_m, task.loss,
-                                     None if rays is None else rays.weights(test), config.eval_batch_size)
+                                     None if rays is None else rays.weights(test), config.eval_batch_size,
+                                     None if oracle is None else (oracle, oracle.targets(test)))
         evaluated = test
     task.save(loop.best_epoch, dev_score, test=_compact(test_score), wall_time_s=round(loop.wall_time_s(), 1))
     plot_segmentation_curves(loop.history, out / "loss_curves.png", f"{config.task}, {config.loss} loss")
@@ -317,6 +386,15 @@ def train_segmenter(data_dir: str | Path | Sequence[str | Path], out_dir: str | 
         plot_ground_matrices(matrices, CLASSES, out / "ground_matrix.png")
     wall = loop.write_metrics(dev_score, test_score)
     return SegmenterResult(loop.checkpoint, loop.best_epoch, dev_score, test_score, wall, current)
+
+
+def _camera(data: PerceptionData) -> CameraConfig:
+    """The camera the frames were rendered with: the sim's, which ``racing collect`` records at."""
+    camera = CameraConfig()
+    if data.frames.shape[2:] != (camera.height_px, camera.width_px):
+        raise DatasetError(f"the oracle-rays task needs frames of the camera's {camera.height_px}×{camera.width_px} "
+                           f"pixels, not {data.frames.shape[2]}×{data.frames.shape[3]}")
+    return camera
 
 
 def _ground_metadata(current: GroundMatrix | None, rounds: list[dict]) -> dict:
