@@ -13,6 +13,7 @@ from racing.configuration import ConfigError
 from racing.perception.common.dataset import PerceptionData
 from racing.perception.common.training import RayWeighting
 from racing.perception.oracle.scores import one_hot
+from racing.perception.oracle.soft import soft_rays
 from racing.perception.segmentation.model import SegNet, SegNetConfig
 from racing.perception.segmentation.train import (OracleRayLoss, OracleRayTargets, SegmenterTrainConfig,
                                                   _SegmenterEpochs)
@@ -70,14 +71,16 @@ def test_the_true_map_meets_its_targets_and_the_weighting_scales_the_ray_loss_as
     oracle = OracleRayLoss(ANGLES, 200.0)
     targets = oracle.targets(data)
     measured = ~targets.elsewhere
-    # clear rays aim at the full range, the others at the true sonar
+    # the targets are the soft rays of the true mask, the rays out of view the true sonar
     forward = ANGLES.index(0.0)
-    assert measured[:, forward].all() and targets.target[0, forward] == 1.0
+    assert measured[:, forward].all()
     np.testing.assert_array_equal(targets.target[:, 0], data.sonar[:, 0])
-    # on the true mask's one-hot the soft rays are near their targets
+    np.testing.assert_array_equal(targets.target, soft_rays(one_hot(data.segmentation), oracle.caster, oracle.config,
+                                                            torch.from_numpy(data.sonar), targets.elsewhere).numpy())
+    # so a segmenter sure of the true mask is on its targets
     truth_logits = 20.0 * (one_hot(data.segmentation) - 0.5)
     rays = oracle.rays(truth_logits, targets, np.arange(len(data))).numpy()
-    assert np.median(np.abs(rays - targets.target)[measured]) * 200.0 < 5.0
+    assert np.abs(rays - targets.target).max() * 200.0 < 0.01
 
     # targets the segmenter's own rays but for the forward one: the gradient weighting (all the
     # agent's steering sensitivity on that ray) multiplies its loss by that ray's weight
@@ -127,4 +130,4 @@ def test_the_true_masks_targets_take_open_rays_from_elsewhere():
     targets = oracle.targets(data)
     cast = oracle.caster.cast(one_hot(data.segmentation)[:, Surface.ROAD])
     np.testing.assert_array_equal(targets.elsewhere, cast.open | ~oracle.caster.in_view)
-    np.testing.assert_array_equal(targets.target[cast.clear], 1.0)
+    np.testing.assert_allclose(targets.target[cast.clear], 1.0, atol=1e-4)

@@ -38,6 +38,7 @@ from racing.perception.common.training import (RayWeighting, TrainingLoop, Train
                                                draw_flips, initial_model, load_training_data, mirrored, mirrored_rays,
                                                ray_weighting, seed_training)
 from racing.perception.oracle.rays import OracleConfig, truth_maps
+from racing.perception.oracle.scores import one_hot
 from racing.perception.oracle.soft import soft_caster, soft_rays
 from racing.perception.segmentation.metrics import confusion_matrix, segmentation_scores
 from racing.perception.segmentation.model import (ARCHITECTURE, CLASSES, SegNet, SegNetConfig, load_segmenter,
@@ -131,21 +132,24 @@ class SegmentationLoss:
 
 
 class OracleRayTargets(NamedTuple):
-    """What the soft Oracle's rays of a split are compared with, from the true masks' hard cast."""
+    """What the soft Oracle's rays of a split's frames are compared with."""
 
-    target: np.ndarray  # (N, R) normalised: the true sonar; full range where the true map is clear to the view's end
-    elsewhere: np.ndarray  # (N, R) bool: rays the camera does not measure on the true map (out of view or open)
+    target: np.ndarray  # (N, R) normalised: the soft Oracle's rays on the true mask
+    elsewhere: np.ndarray  # (N, R) bool: rays the camera does not measure on the true mask (out of view or open)
 
 
 class OracleRayLoss:
     """The oracle-rays task's rays: the soft Oracle's (:class:`~racing.perception.oracle.soft.SoftOracle`'s
-    softmax, reduce and cast) on the segmenter's logits, with the rays the
-    camera does not measure taken as their true readings (no gradient, no error).
+    softmax, reduce and cast) on the segmenter's logits, with the rays the camera does not measure
+    taken as given (no gradient, no error).
 
-    A ray is measured where the hard cast of the frame's true mask is not open: it meets an edge in
-    the image (target: the true sonar) or is clear to the image's last ground row (target: the full
-    range, what the Oracle reads there). So the loss asks of the segmenter only what a perfect one
-    gives, and the out-of-view rays, which the pipeline takes from the bird's-eye memory, add nothing.
+    The target of a ray is what the same soft cast reads on the frame's true mask (its one-hot),
+    not the true sonar: the loss is 0 for a perfect segmenter, so it asks of the segmenter only the
+    ray error it causes, not the cast's own error against the sonar (the image's resolution, the
+    soft cast's gap to the hard one), which a segmenter could only offset by drawing edges where
+    they are not. A ray is measured where the hard cast of the true mask is not open (it meets an
+    edge in the image, or is clear to its last ground row); the others, out of view or leaving it
+    by a side, the pipeline takes from the bird's-eye memory, and they read their true sonar here.
     """
 
     def __init__(self, angles_deg, max_range_m: float, camera: CameraConfig = CameraConfig(),
@@ -153,12 +157,16 @@ class OracleRayLoss:
         self.config = config
         self.caster = soft_caster(camera, angles_deg, max_range_m, config)
 
-    def targets(self, data: PerceptionData, batch_size: int = 1000) -> OracleRayTargets:
+    def targets(self, data: PerceptionData, batch_size: int = 500) -> OracleRayTargets:
         targets, elsewhere = [], []
         for start in range(0, len(data), batch_size):
-            cast = self.caster.cast(truth_maps(data.segmentation[start:start + batch_size], self.config))
-            targets.append(np.where(cast.clear, 1.0, data.sonar[start:start + batch_size]).astype(np.float32))
-            elsewhere.append(cast.open | ~self.caster.in_view)
+            rows = slice(start, start + batch_size)
+            unmeasured = self.caster.cast(truth_maps(data.segmentation[rows], self.config)).open | ~self.caster.in_view
+            with torch.no_grad():
+                rays = soft_rays(one_hot(data.segmentation[rows]), self.caster, self.config,
+                                 torch.from_numpy(data.sonar[rows]), unmeasured)
+            targets.append(rays.numpy().astype(np.float32))
+            elsewhere.append(unmeasured)
         return OracleRayTargets(np.concatenate(targets), np.concatenate(elsewhere))
 
     def rays(self, logits: torch.Tensor, targets: OracleRayTargets, rows) -> torch.Tensor:
@@ -171,8 +179,9 @@ def score_segmenter(model: SegNet, data: PerceptionData, max_range_m: float, los
                     ray_weights: np.ndarray | None = None, batch_size: int = 128,
                     oracle: tuple[OracleRayLoss, OracleRayTargets] | None = None) -> dict:
     """Segmentation scores (``racing.perception.segmentation.metrics``), the pixel loss, and ray errors
-    in metres: of the ray head, or with ``oracle`` of the soft Oracle's rays on the segmenter's map
-    (over all rays, the unmeasured ones counting 0; ``soft_ray_mae_m`` over the measured ones)."""
+    in metres: of the ray head against the true sonar, or with ``oracle`` of the soft Oracle's rays
+    against their targets (over all rays, the unmeasured ones counting 0; ``soft_ray_mae_m`` over
+    the measured ones)."""
     model.eval()
     confusion = np.zeros((len(CLASSES), len(CLASSES)), np.int64)
     pixel_loss, ray_abs, ray_sq, ray_loss = 0.0, None, 0.0, 0.0
