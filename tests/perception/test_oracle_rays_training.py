@@ -130,4 +130,4 @@ def test_the_true_masks_targets_take_open_rays_from_elsewhere():
     targets = oracle.targets(data)
     cast = oracle.caster.cast(one_hot(data.segmentation)[:, Surface.ROAD])
     np.testing.assert_array_equal(targets.elsewhere, cast.open | ~oracle.caster.in_view)
-    np.testing.assert_allclose(targets.target[cast.clear], 1.0, atol=1e-4)
+    np.testing.assert_allclose(targets.target[cast.clear] * 200.0, 200.0, atol=1.0)  # the full range, to a metre
