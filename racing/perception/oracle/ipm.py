@@ -357,16 +357,19 @@ class RayCaster:
         if score_maps.dtype not in self._soft:
             raise ValueError(f"score maps must be float32 or float64, not {score_maps.dtype}")
         tables = self._soft[score_maps.dtype]
-        cut, tau = self.config.cut, self.config.soft_temperature
-        pixels = torch.sigmoid((tables.smooth @ score_maps.flatten(1).T - cut) / tau)  # (U, N) soft-cut pixels
+        cut, width = self.config.cut, 1.0 / self.config.soft_temperature
+        pixels = torch.sigmoid((tables.smooth @ score_maps.flatten(1).T - cut) * width)  # (U, N) soft-cut pixels
         s = (tables.read @ pixels).T.reshape(len(score_maps), *self.known.shape)  # every sample's read
-        q = torch.where(tables.known, torch.sigmoid((s - cut) / tau), 1.0)
+        q = torch.sigmoid((s - cut) * width + tables.unknown)  # samples out of view: drivable (q = 1)
         free = torch.cumprod(q, -1)  # Π_{j<=k} q_j
-        first = torch.cat([torch.ones_like(free[..., :1]), free[..., :-1]], -1) * (1.0 - q)
-        s_prev = torch.cat([s[..., :1], s[..., :-1]], -1)
-        fraction = ((s_prev - cut) / (s_prev - s).clamp_min(1e-6)).clamp(0.0, 1.0)
-        crossing = torch.where(tables.interpolate, tables.d_prev + fraction * tables.step, tables.d)
-        return (first * crossing).sum(-1) + free[..., -1] * tables.no_crossing
+        # crossing_k: interpolated between samples k-1 and k where both are known, else d_k (k = 0 too)
+        fraction = ((s[..., :-1] - cut) / (s[..., :-1] - s[..., 1:]).clamp_min(1e-6)).clamp(0.0, 1.0)
+        crossing = torch.where(tables.interpolate, tables.d_prev + fraction * tables.step, tables.d_next)
+        # Σ_k Π_{j<k} q_j (1 - q_k) crossing_k, summed by parts: crossing_0 + Σ_k free_k (crossing_(k+1) - crossing_k)
+        # - free_last crossing_last; plus free_last times the reading with no crossing
+        rises = torch.diff(crossing, dim=-1, prepend=tables.d[:, :1].expand(*free.shape[:-1], 1))
+        return tables.d[:, 0] + (free[..., :-1] * rises).sum(-1) + free[..., -1] * (
+            tables.no_crossing - crossing[..., -1])
 
 
 class _SoftTables:
@@ -385,11 +388,12 @@ class _SoftTables:
         every_sample = scipy.sparse.lil_matrix((caster.known.size, len(used)))  # rows of samples out of view stay empty
         every_sample[caster._samples] = columns[:, used].tocsr()
         self.read = sparse_rows(every_sample.tocsr().astype(np.float64), dtype)
-        self.known = torch.from_numpy(caster.known)
+        known = torch.from_numpy(caster.known)
+        self.unknown = torch.where(known, 0.0, math.inf).to(dtype)  # added to a sample's logit
         self.d = torch.from_numpy(caster.distance_m).to(dtype)
-        self.d_prev = torch.cat([self.d[:, :1], self.d[:, :-1]], -1)
-        self.step = self.d - self.d_prev
-        self.interpolate = self.known & torch.cat([torch.zeros_like(self.known[:, :1]), self.known[:, :-1]], -1)
+        self.d_prev, self.d_next = self.d[:, :-1], self.d[:, 1:]  # samples k-1 and k for k >= 1
+        self.step = self.d_next - self.d_prev
+        self.interpolate = known[:, 1:] & known[:, :-1]
         last_known = np.where(caster.known, caster.distance_m, 0.0).max(-1)
         self.no_crossing = torch.from_numpy(np.where(np.isfinite(caster.reach_m), caster.max_range_m,
                                                      last_known)).to(dtype)
