@@ -317,7 +317,8 @@ class RayCaster:
         # left by a side
         self.reach_m = np.asarray(reach, dtype=np.float32)
         self.in_view = self.known.any(-1)  # rays with any sample in view
-        self._soft = {dtype: _SoftTables(self, kernel, dtype) for dtype in (torch.float32, torch.float64)}
+        self._kernel = kernel
+        self._soft: dict[torch.dtype, _SoftTables] = {}  # built on a dtype's first soft cast: the hard path never needs them
 
     def _check(self, maps) -> None:
         if maps.ndim != 3 or tuple(maps.shape[1:]) != (self.camera.height_px, self.camera.width_px):
@@ -354,8 +355,10 @@ class RayCaster:
         they read comes from elsewhere. As ``τ`` goes to 0 this is the hard cast.
         """
         self._check(score_maps)
-        if score_maps.dtype not in self._soft:
+        if score_maps.dtype not in (torch.float32, torch.float64):
             raise ValueError(f"score maps must be float32 or float64, not {score_maps.dtype}")
+        if score_maps.dtype not in self._soft:
+            self._soft[score_maps.dtype] = _SoftTables(self, self._kernel, score_maps.dtype)
         tables = self._soft[score_maps.dtype]
         cut, width = self.config.cut, 1.0 / self.config.soft_temperature
         pixels = torch.sigmoid((tables.smooth @ score_maps.flatten(1).T - cut) * width)  # (U, N) soft-cut pixels
