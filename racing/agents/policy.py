@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 from gymnasium import spaces
+from stable_baselines3.common.distributions import DiagGaussianDistribution, StateDependentNoiseDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
@@ -99,7 +101,72 @@ class MirrorEquivariantHead(nn.Module):
         return 0.5 * (self.linear(own) + self.sign * self.linear(mirrored))
 
 
-class MirrorSymmetricPolicy(ActorCriticPolicy):
+class _RolloutStep(nn.Module):
+    """The rollouts' forward pass of a Gaussian actor-critic, ``(observations, exploration
+    matrices) → (actions, values, log-probabilities)``, as the ops stable-baselines3's
+    ``forward`` runs, without its distribution objects, so that it can be traced. With a diagonal
+    Gaussian the matrices are unused and the noise is drawn inside (a traced graph draws from
+    the global generator as eager code does)."""
+
+    def __init__(self, policy: ActorCriticPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+        self.state_dependent = isinstance(policy.action_dist, StateDependentNoiseDistribution)
+        if self.state_dependent:
+            self.epsilon = policy.action_dist.epsilon
+            self.std_shape = (policy.action_dist.latent_sde_dim, policy.action_dist.action_dim)
+        self.log_sqrt_2pi = math.log(math.sqrt(2 * math.pi))
+
+    def forward(self, observations: torch.Tensor, exploration_matrices: torch.Tensor):
+        p = self.policy
+        latent_pi, latent_vf = p.mlp_extractor(p.extract_features(observations))
+        values = p.value_net(latent_vf)
+        mean = p.action_net(latent_pi)
+        if self.state_dependent:  # StateDependentNoiseDistribution.proba_distribution, then sample
+            std = torch.ones(self.std_shape) * torch.exp(p.log_std)
+            scale = torch.sqrt(torch.mm(latent_pi ** 2, std ** 2) + self.epsilon)
+            loc, scale = torch.broadcast_tensors(mean, scale)
+            actions = loc + torch.bmm(latent_pi.unsqueeze(dim=1), exploration_matrices).squeeze(dim=1)
+        else:  # DiagGaussianDistribution
+            loc, scale = torch.broadcast_tensors(mean, torch.ones_like(mean) * p.log_std.exp())
+            actions = torch.normal(loc.expand(loc.shape), scale.expand(scale.shape))
+        # torch.distributions.Normal.log_prob, summed over the action's dimensions
+        log_prob = -((actions - loc) ** 2) / (2 * scale ** 2) - scale.log() - self.log_sqrt_2pi
+        return actions, values, log_prob.sum(dim=1)
+
+
+class RolloutPolicy(ActorCriticPolicy):
+    """stable-baselines3's actor-critic, whose rollout forward pass (sampled actions, no
+    gradient) runs as one traced graph: the same ops, so the same numbers bit for bit, at less
+    than half the time of its ~40 module calls and distribution objects (the forward of 8 envs
+    took a fifth of a training step). The graph shares the policy's parameters, so updates reach it."""
+
+    def forward(self, obs: torch.Tensor, deterministic: bool = False):
+        if deterministic or torch.is_grad_enabled() or not self._traceable(len(obs)):
+            return super().forward(obs, deterministic)
+        if isinstance(self.action_dist, StateDependentNoiseDistribution):
+            matrices = self.action_dist.exploration_matrices
+        else:
+            matrices = torch.empty(0)
+        traced = self.__dict__.get("_traced_rollout_step")  # not a submodule: never in the state dict
+        if traced is None:
+            with torch.random.fork_rng(devices=[]):  # tracing runs the graph once: its draws are not the rollout's
+                traced = torch.jit.trace(_RolloutStep(self), (obs, matrices), check_trace=False)
+            self.__dict__["_traced_rollout_step"] = traced
+        actions, values, log_prob = traced(obs, matrices)
+        return actions.reshape((-1, *self.action_space.shape)), values, log_prob
+
+    def _traceable(self, n_rows: int) -> bool:
+        """A Gaussian policy, and with gSDE one exploration matrix per row (SB3 shares one
+        matrix among all rows otherwise, a case the graph does not cover)."""
+        if isinstance(self.action_dist, DiagGaussianDistribution):
+            return True
+        matrices = getattr(self.action_dist, "exploration_matrices", None)
+        return (isinstance(self.action_dist, StateDependentNoiseDistribution) and matrices is not None
+                and n_rows > 1 and len(matrices) == n_rows)
+
+
+class MirrorSymmetricPolicy(RolloutPolicy):
     """An actor-critic whose actor is mirror-equivariant by construction: a left turn and its
     mirror-image right turn are driven by the same weights, so a skill learnt on one hand
     holds on the other. Use with :class:`MirrorPairFeatures`."""
@@ -117,7 +184,7 @@ class MirrorSymmetricPolicy(ActorCriticPolicy):
 
 
 def policy_class(config: AgentConfig) -> type[ActorCriticPolicy]:
-    return MirrorSymmetricPolicy if config.mirror_symmetric else ActorCriticPolicy
+    return MirrorSymmetricPolicy if config.mirror_symmetric else RolloutPolicy
 
 
 def policy_kwargs(config: AgentConfig) -> dict:

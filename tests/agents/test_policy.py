@@ -1,0 +1,44 @@
+"""The rollouts' traced forward pass gives stable-baselines3's numbers bit for bit."""
+
+from dataclasses import replace
+
+import pytest
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from racing.agents.config import AgentConfig
+from racing.agents.policy import RolloutPolicy
+from racing.agents.train import build_model, make_train_vec_env
+
+TINY = AgentConfig(n_envs=4, procedural=True, procedural_tracks=3, seed=5, use_sde=True, sde_sample_freq=4,
+                   mirror_symmetric=True, ray_features="log", train_tracks=())
+
+
+@pytest.mark.parametrize("layout", [dict(), dict(mirror_symmetric=False), dict(use_sde=False),
+                                    dict(use_sde=False, mirror_symmetric=False, ray_features="linear")])
+def test_traced_forward_gives_the_library_forward_bit_for_bit(layout):
+    config = replace(TINY, **layout)
+    vec_env = make_train_vec_env(config)
+    policy = build_model(config, vec_env).policy
+    vec_env.close()
+    assert isinstance(policy, RolloutPolicy)
+    observations = torch.rand(4, policy.observation_space.shape[0], generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        for _ in range(2):  # the first call traces: it must not draw the rollout's noise
+            if config.use_sde:
+                policy.reset_noise(4)
+            torch.manual_seed(7)
+            expected = ActorCriticPolicy.forward(policy, observations)
+            torch.manual_seed(7)
+            got = policy(observations)
+            for a, b in zip(expected, got):
+                assert torch.equal(a, b)
+        policy.log_std.add_(0.5)  # an update changes the parameters in place: the graph shares them
+        if config.use_sde:
+            policy.reset_noise(4)
+        torch.manual_seed(7)
+        expected = ActorCriticPolicy.forward(policy, observations)
+        torch.manual_seed(7)
+        assert all(torch.equal(a, b) for a, b in zip(expected, policy(observations)))
+    assert "_traced_rollout_step" in policy.__dict__
+    assert not any("traced" in name for name in policy.state_dict())
