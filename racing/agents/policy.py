@@ -204,6 +204,20 @@ def policy_kwargs(config: AgentConfig) -> dict:
     return kwargs
 
 
+class _ClippedActionMean(nn.Module):
+    """A :class:`SonarAgent`'s deterministic action, clipped to the action space (for tracing)."""
+
+    def __init__(self, agent: "SonarAgent") -> None:
+        super().__init__()
+        self.policy = agent.policy
+        self.action_mean = agent.action_mean
+        self.register_buffer("low", agent._low)
+        self.register_buffer("high", agent._high)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return torch.clamp(self.action_mean(observations), self.low, self.high)
+
+
 class SonarAgent:
     """Drives from the sonar observation with a policy's deterministic (mean) action.
 
@@ -218,6 +232,10 @@ class SonarAgent:
         self.metadata = metadata or {}
         self._low = torch.as_tensor(policy.action_space.low)
         self._high = torch.as_tensor(policy.action_space.high)
+        self._traced_actions = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_traced_actions": None}  # a traced graph does not pickle: retraced on use
 
     @classmethod
     def load(cls, path: str | Path) -> "SonarAgent":
@@ -247,10 +265,14 @@ class SonarAgent:
         return self.policy.action_net(self.policy.mlp_extractor.forward_actor(features))
 
     def actions(self, observations: np.ndarray) -> np.ndarray:
-        """Deterministic actions for a batch of observations, clipped to the action space."""
+        """Deterministic actions for a batch of observations, clipped to the action space: the
+        same ops as :meth:`action_mean`, traced into one graph on the first call (a driver's
+        step then pays one call, not the modules' Python)."""
+        inputs = torch.as_tensor(np.asarray(observations, dtype=np.float32))
         with torch.no_grad():
-            mean = self.action_mean(torch.as_tensor(np.asarray(observations, dtype=np.float32)))
-        return torch.clamp(mean, self._low, self._high).numpy()
+            if self._traced_actions is None:
+                self._traced_actions = torch.jit.trace(_ClippedActionMean(self), inputs, check_trace=False)
+            return self._traced_actions(inputs).numpy()
 
     def action_jacobian(self, observations: np.ndarray) -> np.ndarray:
         """∂(mean action)/∂(observation) per row, (N, A, D): rows are independent, so one

@@ -1,13 +1,15 @@
-"""The rollouts' traced forward pass gives stable-baselines3's numbers bit for bit."""
+"""The traced forward passes (the rollouts' and a driver's) give the eager numbers bit for bit."""
 
+import pickle
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from racing.agents.config import AgentConfig
-from racing.agents.policy import RolloutPolicy
+from racing.agents.policy import RolloutPolicy, SonarAgent
 from racing.agents.train import build_model, make_train_vec_env
 
 TINY = AgentConfig(n_envs=4, procedural=True, procedural_tracks=3, seed=5, use_sde=True, sde_sample_freq=4,
@@ -42,3 +44,23 @@ def test_traced_forward_gives_the_library_forward_bit_for_bit(layout):
         assert all(torch.equal(a, b) for a, b in zip(expected, policy(observations)))
     assert "_traced_rollout_step" in policy.__dict__
     assert not any("traced" in name for name in policy.state_dict())
+
+
+def test_driver_actions_are_the_clipped_action_mean_bit_for_bit_and_pickle_after_tracing():
+    config = replace(TINY, use_sde=False)
+    vec_env = make_train_vec_env(config)
+    policy = build_model(config, vec_env).policy
+    vec_env.close()
+    agent = SonarAgent(policy, config.env)
+    observations = np.random.default_rng(1).uniform(-0.2, 1.2, (6, policy.observation_space.shape[0]))
+    for rows in (6, 1, 6):  # traced on the first call, then any batch size
+        with torch.no_grad():
+            mean = agent.action_mean(torch.as_tensor(observations[:rows], dtype=torch.float32))
+        expected = torch.clamp(mean, agent._low, agent._high).numpy()
+        assert np.array_equal(agent.actions(observations[:rows]), expected)
+    assert np.abs(agent.actions(observations)[:, 1]).max() < 0.5
+    with torch.no_grad():
+        policy.action_net.linear.bias.add_(5.0)  # the throttle past its bound: the graph sees the change
+    assert np.array_equal(agent.actions(observations)[:, 1], np.ones(6, dtype=np.float32))
+    copy = pickle.loads(pickle.dumps(agent))
+    assert np.array_equal(copy.actions(observations), agent.actions(observations))
