@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
 
 import racing
 from racing.agents.checkpoint import CheckpointError, describe, read_metadata, read_policy_state, save_checkpoint
@@ -212,3 +213,29 @@ def test_envs_in_two_processes_holding_one_world_each_train_the_same_weights_bit
     assert weights[0].keys() == weights[1].keys()
     for name in weights[0]:
         assert torch.equal(weights[0][name], weights[1][name]), name
+
+
+def test_progress_bar_advances_once_a_rollout_to_the_total_and_on_from_a_resumed_step(tmp_path):
+    from racing.agents.train import RolloutProgressBar
+
+    config = replace(SMOKE, total_steps=1024, n_envs=2, n_steps=128, batch_size=128, eval_every_steps=10**6,
+                     checkpoint_every_steps=10**6, keep_eval_checkpoints=False)
+    model = build_model(config, make_train_vec_env(config))
+    bar = RolloutProgressBar()
+    updates = []
+    model.learn(total_timesteps=512, callback=[bar, _Spy(lambda: updates.append(bar.bar.n))])
+    assert (bar.bar.total, bar.bar.n) == (512, 512)
+    assert updates[0] == 0 and updates[-1] == 256  # not advanced within a rollout
+    resumed = RolloutProgressBar()
+    model.learn(total_timesteps=256, callback=resumed, reset_num_timesteps=False)
+    assert (resumed.bar.total, resumed.bar.n) == (768, 768)
+
+
+class _Spy(BaseCallback):
+    def __init__(self, record) -> None:
+        super().__init__()
+        self.record = record
+
+    def _on_step(self) -> bool:
+        self.record()
+        return True
