@@ -19,8 +19,10 @@ RAY_CNN_AGENT = MODELS_DIR / "sonar-agent-uniform" / "agent.zip"
 """The sonar agent the shipped ray CNNs predict rays for (its uniform 10° rays): their default agent."""
 PIXEL_PIPELINE_AGENT = MODELS_DIR / "pixel-pipeline" / "agent.zip"
 """The shipped pixel pipeline's agent: the shipped sonar agent fine-tuned on the Oracle's rays."""
-SEGMENTER = MODELS_DIR / "segmenter-ce" / "perception.safetensors"
-"""The shipped segmenter (SegNet, cross-entropy), whose map the pixel pipeline's Oracle measures."""
+SEGMENTER = MODELS_DIR / "segmenter-half" / "perception.safetensors"
+"""The shipped segmenter (SegNet at half segmenter-ce's width, cross-entropy), whose map the pixel
+pipeline's Oracle measures: on dev and val over 3 laps it finished more races than segmenter-ce
+(21 of 30 against 16, fresh seeds), at 1.3-1.4x the pipeline's env steps/s."""
 COUPLED_DIR = MODELS_DIR / "coupled"
 """The shipped coupled pair: ``agent.zip`` and ``perception.safetensors``, retrained together."""
 DEFAULT_RAY_CNN_WEIGHTING = "gradient"

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from racing.coupling.oracle_driver import TRUTH_CONFIG
-from racing.shipped import SEGMENTER
+from racing.shipped import MODELS_DIR, SEGMENTER
 from racing.perception.oracle.ipm import RayCaster, bilinear_taps, pixel_to_ground
 from racing.perception.oracle.rays import OracleConfig, score_maps, truth_maps
 from racing.perception.oracle.runtime import with_drivability
@@ -24,6 +24,7 @@ from racing.sim.sensors import UNIFORM_RAY_ANGLES_DEG, CameraConfig
 
 CAMERA = CameraConfig()
 STORED = np.load(Path(__file__).parent / "oracle_frames.npz", allow_pickle=False)
+STORED_SEGMENTER = MODELS_DIR / "segmenter-ce" / "perception.safetensors"  # the segmenter the stored rays were cast on
 
 
 def stored_caster(**kwargs) -> RayCaster:
@@ -45,7 +46,7 @@ def test_the_fused_graph_and_the_table_cast_the_rays_the_torch_path_cast():
     """Frames through the ONNX Runtime graph (segmenter, reduce and smoothing) and the table:
     the rays the shipped driver read before, to float rounding (the probabilities agree to
     about 1e-6, so no pixel crosses the cut on these frames)."""
-    graph = with_drivability(segnet_graph(load_segmenter(SEGMENTER)[0]), OracleConfig())
+    graph = with_drivability(segnet_graph(load_segmenter(STORED_SEGMENTER)[0]), OracleConfig())
     maps = GraphRuntime(graph)(STORED["frames"])
     assert_same_cast(stored_caster().cast(maps), "segmenter", atol_m=1e-3)
 
