@@ -46,7 +46,7 @@ class TrackEnvConfig:
     Fields fall in two groups. The driving fields (:data:`DRIVING_FIELDS`: sensors, actions,
     control rate, car, world) are what a trained policy was made for: a checkpoint is driven
     only in an env that matches them. The training-only fields (:data:`TRAINING_ONLY_FIELDS`:
-    start-state randomisation, sensor noise, the reward's penalties) shape what a
+    start-state randomisation, sensor noise, the reward's termination penalty) shape what a
     policy meets in training; :meth:`for_evaluation` resets them, so every driver is scored alike.
     """
 
@@ -63,7 +63,6 @@ class TrackEnvConfig:
     stuck_min_progress_m: float = 1.0
     max_backward_m: float = 10.0  # driving this far back from the best point ends the episode
     off_track_terminates: bool = True  # False: drive on until a barrier is hit
-    off_track_cost_per_s: float = 0.0  # subtracted from the reward for each simulated second off the road
     max_laps: int | None = None  # truncate once this many laps are complete
     kept_worlds: int = 64  # sonar-only worlds one env holds for a quick switch back (about 1 MB each)
     start: StartConfig = field(default_factory=StartConfig)
@@ -74,8 +73,7 @@ class TrackEnvConfig:
     def __post_init__(self) -> None:
         check_fields(self)
         positive(self, "control_hz", "physics_hz", "max_range_m", "speed_scale_mps", "stuck_timeout_s")
-        non_negative(self, "sensor_noise_std", "termination_penalty", "off_track_cost_per_s", "stuck_min_progress_m",
-                     "max_backward_m")
+        non_negative(self, "sensor_noise_std", "termination_penalty", "stuck_min_progress_m", "max_backward_m")
         require(self.action in ACTIONS, "action", f"must be one of {', '.join(ACTIONS)}, not {self.action!r}")
         substeps = self.physics_hz / self.control_hz
         require(abs(substeps - round(substeps)) <= 1e-9 and round(substeps) >= 1, "physics_hz",
@@ -101,7 +99,7 @@ class TrackEnvConfig:
 
 DRIVING_FIELDS = ("control_hz", "physics_hz", "action", "ray_angles", "max_range_m", "include_pose",
                   "speed_scale_mps", "car", "world", "camera")
-TRAINING_ONLY_FIELDS = ("start", "sensor_noise_std", "termination_penalty", "off_track_cost_per_s")
+TRAINING_ONLY_FIELDS = ("start", "sensor_noise_std", "termination_penalty")
 
 
 class TrackEnv(gym.Env):
@@ -132,11 +130,8 @@ class TrackEnv(gym.Env):
 
     ## Rewards
     Metres of progress along the centre line this step (negative when going back), minus
-    ``termination_penalty`` on the step that terminates and ``off_track_cost_per_s`` times the
-    step's seconds on each step that ends off the road: with ``off_track_terminates=False`` a
-    mistake then still costs, and a cost above the car's top speed makes progress off the road
-    (cutting a corner) never pay. ``info`` has the parts: ``reward_progress`` and
-    ``reward_penalty`` (both costs).
+    ``termination_penalty`` on the step that terminates. ``info`` has the parts:
+    ``reward_progress`` and ``reward_penalty``.
 
     ## Starting State
     Per ``config.start`` (:class:`racing.envs.starts.StartConfig`): by default at rest on the
@@ -310,8 +305,7 @@ class TrackEnv(gym.Env):
         termination = self._termination(pose)
         truncation = "lap_limit" if c.max_laps is not None and self._laps >= c.max_laps and termination is None else None
         # reward
-        penalty = ((-c.termination_penalty if termination is not None else 0.0)
-                   - (c.off_track_cost_per_s * self._dt if self._off_track else 0.0))
+        penalty = -c.termination_penalty if termination is not None else 0.0
         reward = pose.progress_m + penalty
         info = self._info(pose.progress_m, penalty, termination, truncation, segmentation)
         if termination or truncation:

@@ -106,26 +106,6 @@ def test_barrier_contact_when_off_track_does_not_terminate():
     assert hold_until_terminated(env, [0.15, 1.0])["termination"] == "crashed"
 
 
-def test_each_second_off_the_road_costs_and_evaluation_drops_the_cost():
-    config = replace(TrackEnvConfig(), off_track_terminates=False, off_track_cost_per_s=40.0)
-    env = TrackEnv(track="meadow", config=config)
-    env.reset(seed=0)
-    on_road = off_road = 0
-    for _ in range(400):
-        _, reward, terminated, _, info = env.step(np.array([0.15, 1.0], dtype=np.float32))
-        cost = 40.0 / env.config.control_hz if info["off_track"] else 0.0
-        termination = env.config.termination_penalty if terminated else 0.0
-        assert info["reward_penalty"] == pytest.approx(-cost - termination)
-        assert reward == pytest.approx(info["reward_progress"] + info["reward_penalty"])
-        on_road, off_road = on_road + (not info["off_track"]), off_road + info["off_track"]
-        if terminated:
-            break
-    assert info["termination"] == "crashed" and on_road > 0 and off_road > 0
-    assert config.for_evaluation(None).off_track_cost_per_s == 0.0
-    with pytest.raises(ConfigError, match="off_track_cost_per_s: must be"):
-        replace(config, off_track_cost_per_s=-1.0)
-
-
 @pytest.mark.slow
 def test_frame_stack_and_segmentation():
     env = FrameStack(gym.make("racing/Track-v0", track="sweepfield", observation="camera"), n_frames=3)
