@@ -44,10 +44,9 @@ racing evaluate --driver sonar,pixels --tracks all --episodes 2 --seed 0 --drive
 
 # The segmenter: segmenter-ce against segmenter-half under this agent, on dev and val, 3 laps, on
 # seeds no card had used (100-102); segmenter-half finished more races and is shipped.
-for segmenter in segmenter-ce segmenter-half; do
-    racing evaluate --driver pixels --perception models/$segmenter --tracks split:dev,split:val --episodes 3 \
-        --seed 100 --json "$out/choice_$segmenter.json"
-done
+segmenters="--driver pixels --tracks split:dev,split:val --episodes 3 --seed 100"
+racing evaluate $segmenters --perception models/segmenter-ce --json "$out/choice_segmenter-ce.json"
+racing evaluate $segmenters --perception models/segmenter-half --json "$out/choice_segmenter-half.json"
 # The main job as the README runs it (3 laps, 5 episodes), on the shipped segmenter.
 racing evaluate --driver sonar,pixels --tracks split:dev,split:test --json "$out/eval_main_job.json"
 # its speed, module by module: pipelines/oracle.sh (racing bench-pixels --json models/oracle/bench.json)
