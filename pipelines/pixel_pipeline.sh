@@ -41,6 +41,8 @@ racing telemetry --max-laps 1 --driver sonar,pixels --tracks meadow --seed 1 $ce
 racing telemetry --max-laps 1 --driver sonar,pixels --tracks silverstone --seed 0 $ce --out "$out/telemetry"
 # pace and infractions, driving on off the road (3-lap cap)
 racing evaluate --driver sonar,pixels --tracks all --episodes 2 --seed 0 --drive-on $ce --json "$out/eval_drive_on.json"
+# the same at the main job's 3-lap cap, pixels alone
+racing evaluate --driver pixels --tracks split:dev,split:test --episodes 2 --seed 0 $ce --json "$out/eval_3lap.json"
 
 # The segmenter: segmenter-ce against segmenter-half under this agent, on dev and val, 3 laps, on
 # seeds no card had used (100-102); segmenter-half finished more races and is shipped.

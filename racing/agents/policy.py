@@ -129,7 +129,7 @@ class _RolloutStep(nn.Module):
             actions = loc + torch.bmm(latent_pi.unsqueeze(dim=1), exploration_matrices).squeeze(dim=1)
         else:  # DiagGaussianDistribution
             loc, scale = torch.broadcast_tensors(mean, torch.ones_like(mean) * p.log_std.exp())
-            actions = torch.normal(loc.expand(loc.shape), scale.expand(scale.shape))
+            actions = torch.normal(loc, scale)
         # torch.distributions.Normal.log_prob, summed over the action's dimensions
         log_prob = -((actions - loc) ** 2) / (2 * scale ** 2) - scale.log() - self.log_sqrt_2pi
         return actions, values, log_prob.sum(dim=1)
@@ -209,7 +209,7 @@ class _ClippedActionMean(nn.Module):
 
     def __init__(self, agent: "SonarAgent") -> None:
         super().__init__()
-        self.policy = agent.policy
+        self.policy = agent.policy  # a submodule: the graph uses its parameters, so in-place updates reach it
         self.action_mean = agent.action_mean
         self.register_buffer("low", agent._low)
         self.register_buffer("high", agent._high)

@@ -199,8 +199,8 @@ class CheckpointEvalCallback(BaseCallback):
 
 class RolloutProgressBar(BaseCallback):
     """A progress bar of the run's steps, advanced once a rollout: stable-baselines3's own
-    (``progress_bar=True``) redraws a rich bar at every vector step, which cost 3-9% of a sonar
-    recipe's wall time."""
+    (``progress_bar=True``) redraws a rich bar at every vector step, 3-9% of a 65,536-step sonar
+    run's wall time as measured with the other core busy."""
 
     def __init__(self) -> None:
         super().__init__()
